@@ -1,0 +1,90 @@
+//! The crate's typed error (Standards: bad input gets a clear, typed error
+//! naming the file, key or value; never a panic, never a silent NaN).
+
+use std::path::PathBuf;
+
+/// Every fallible operation of the crate returns this error.
+#[derive(Debug, thiserror::Error)]
+pub enum Error {
+    /// A value is outside its domain (`f <= 0`, zero-area box, ...).
+    #[error("invalid {what}: {detail}")]
+    Invalid { what: String, detail: String },
+    /// A NaN or infinity where a finite number is required.
+    #[error("non-finite value in {what}")]
+    NonFinite { what: String },
+    /// A tensor or array has the wrong shape or length.
+    #[error("shape mismatch for {name}: expected {expected}, got {got}")]
+    Shape {
+        name: String,
+        expected: String,
+        got: String,
+    },
+    /// A required key, tensor or entry is absent.
+    #[error("missing {what}")]
+    Missing { what: String },
+    /// Input over a documented resource limit (rejected before allocation).
+    #[error("{what} exceeds the limit: {got} > {limit}")]
+    Limit { what: String, limit: u64, got: u64 },
+    /// A file could not be read or written.
+    #[error("{path}: {source}")]
+    Io {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    /// A file's content is malformed.
+    #[error("{path}: {detail}")]
+    Format { path: String, detail: String },
+}
+
+/// Shorthand result type.
+pub type Result<T, E = Error> = std::result::Result<T, E>;
+
+impl Error {
+    /// `Error::Invalid` from anything printable.
+    pub fn invalid(what: impl Into<String>, detail: impl Into<String>) -> Self {
+        Error::Invalid {
+            what: what.into(),
+            detail: detail.into(),
+        }
+    }
+    /// `Error::NonFinite` naming the offending input.
+    pub fn non_finite(what: impl Into<String>) -> Self {
+        Error::NonFinite { what: what.into() }
+    }
+    /// `Error::Format` for a file (or other named source).
+    pub fn format(path: impl Into<String>, detail: impl Into<String>) -> Self {
+        Error::Format {
+            path: path.into(),
+            detail: detail.into(),
+        }
+    }
+    /// `Error::Io` for a path.
+    pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
+        Error::Io {
+            path: path.into(),
+            source,
+        }
+    }
+    /// `Error::Shape`.
+    pub fn shape(
+        name: impl Into<String>,
+        expected: impl Into<String>,
+        got: impl Into<String>,
+    ) -> Self {
+        Error::Shape {
+            name: name.into(),
+            expected: expected.into(),
+            got: got.into(),
+        }
+    }
+}
+
+/// Check that every value is finite; `what` names the input in the error.
+pub fn ensure_finite<T: crate::Real>(what: &str, values: &[T]) -> Result<()> {
+    if values.iter().all(|v| v.is_finite()) {
+        Ok(())
+    } else {
+        Err(Error::non_finite(what))
+    }
+}

@@ -1,0 +1,17 @@
+//! `focalpose`: a deterministic CPU reference implementation (an oracle) of
+//! FocalPose, "Focal Length and Object Pose Estimation via Render and
+//! Compare" (CVPR 2022). The contract is `SPEC.md` (shared with the project);
+//! see `ARCHITECTURE.md` for the code map and invariants.
+//!
+//! Data flows one way: mesh + image -> [`crop`] -> [`render`] -> [`resnet`]
+//! -> [`update`] -> next iteration.
+
+pub mod config;
+pub mod error;
+pub mod geometry;
+pub mod real;
+
+pub use config::{Config, Dataset, Profile};
+pub use error::{Error, Result};
+pub use geometry::{BBox, Intrinsics, Pose};
+pub use real::Real;

@@ -1,0 +1,3 @@
+fn main() {
+    println!("focalpose {}", env!("CARGO_PKG_VERSION"));
+}
