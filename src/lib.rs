@@ -6,12 +6,15 @@
 //! Data flows one way: mesh + image -> [`crop`] -> [`render`] -> [`resnet`]
 //! -> [`update`] -> next iteration.
 
+pub mod cli;
 pub mod config;
 pub mod error;
 pub mod geometry;
 pub mod real;
+pub mod tensor;
 
 pub use config::{Config, Dataset, Profile};
 pub use error::{Error, Result};
 pub use geometry::{BBox, Intrinsics, Pose};
 pub use real::Real;
+pub use tensor::Tensor;

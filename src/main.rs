@@ -1,3 +1,3 @@
 fn main() {
-    println!("focalpose {}", env!("CARGO_PKG_VERSION"));
+    std::process::exit(focalpose::cli::main());
 }
