@@ -7,9 +7,12 @@
 //! -> [`update`] -> next iteration.
 
 pub mod cli;
+pub mod compare;
 pub mod config;
+pub mod dump;
 pub mod error;
 pub mod geometry;
+pub mod picture;
 pub mod real;
 pub mod tensor;
 

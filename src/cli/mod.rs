@@ -4,6 +4,8 @@
 
 use clap::{Parser, Subcommand};
 
+mod compare;
+
 /// FocalPose reference implementation: deterministic CPU oracle.
 #[derive(Debug, Parser)]
 #[command(name = "focalpose", version, about)]
@@ -14,7 +16,10 @@ pub struct Cli {
 
 /// The subcommands.
 #[derive(Debug, Subcommand)]
-pub enum Command {}
+pub enum Command {
+    /// Compare two stage dumps (exit 1 when a tensor is over tolerance).
+    Compare(compare::CompareArgs),
+}
 
 /// Parse the arguments, run, and return the exit status.
 pub fn main() -> i32 {
@@ -26,5 +31,14 @@ pub fn main() -> i32 {
             return code;
         }
     };
-    match cli.command {}
+    let result = match cli.command {
+        Command::Compare(a) => compare::run(a),
+    };
+    match result {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("error: {e}");
+            2
+        }
+    }
 }

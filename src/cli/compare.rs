@@ -1,0 +1,80 @@
+//! `focalpose compare A.safetensors B.safetensors` (SPEC 9).
+
+use std::path::PathBuf;
+
+use crate::compare::{compare, Stage, Tolerance, Tolerances};
+use crate::dump::Dump;
+use crate::{Error, Result};
+
+/// Compare two stage dumps tensor by tensor, in pipeline order.
+#[derive(Debug, clap::Args)]
+pub struct CompareArgs {
+    /// The first dump (its order is the pipeline order).
+    pub a: PathBuf,
+    /// The second dump (the reference, e.g. this oracle's).
+    pub b: PathBuf,
+    /// Print the report as JSON.
+    #[arg(long)]
+    pub json: bool,
+    /// Require bitwise equality for every stage.
+    #[arg(long)]
+    pub exact: bool,
+    /// Override a stage tolerance: `STAGE=ATOL,RTOL[,MAX_FRACTION]` with
+    /// STAGE one of geometry, crop, render, network. Repeatable.
+    #[arg(long = "tol", value_name = "STAGE=ATOL,RTOL[,FRAC]")]
+    pub tol: Vec<String>,
+}
+
+fn parse_tol(s: &str, tols: &mut Tolerances) -> Result<()> {
+    let bad = |d: &str| Error::invalid(format!("--tol {s}"), d.to_string());
+    let (stage, vals) = s
+        .split_once('=')
+        .ok_or_else(|| bad("expected STAGE=ATOL,RTOL[,FRAC]"))?;
+    let stage = match stage {
+        "geometry" => Stage::Geometry,
+        "crop" => Stage::Crop,
+        "render" => Stage::Render,
+        "network" => Stage::Network,
+        other => return Err(bad(&format!("unknown stage '{other}'"))),
+    };
+    let nums: Vec<f64> = vals
+        .split(',')
+        .map(|v| {
+            v.trim()
+                .parse::<f64>()
+                .map_err(|_| bad(&format!("'{v}' is not a number")))
+        })
+        .collect::<Result<_>>()?;
+    if !(2..=3).contains(&nums.len()) || nums.iter().any(|x| !x.is_finite() || *x < 0.0) {
+        return Err(bad("need 2 or 3 finite non-negative numbers"));
+    }
+    *tols.of_mut(stage) = Tolerance {
+        atol: nums[0],
+        rtol: nums[1],
+        max_fraction: nums.get(2).copied().unwrap_or(0.0),
+    };
+    Ok(())
+}
+
+/// Run; exit status 0 within tolerance, 1 over tolerance.
+pub fn run(args: CompareArgs) -> Result<i32> {
+    let mut tols = if args.exact {
+        Tolerances::exact()
+    } else {
+        Tolerances::default()
+    };
+    for t in &args.tol {
+        parse_tol(t, &mut tols)?;
+    }
+    let a = Dump::read(&args.a)?;
+    let b = Dump::read(&args.b)?;
+    let report = compare(&a, &b, &tols);
+    if args.json {
+        let s = serde_json::to_string_pretty(&report)
+            .map_err(|e| Error::format("report", e.to_string()))?;
+        println!("{s}");
+    } else {
+        print!("{}", report.to_text());
+    }
+    Ok(if report.passed() { 0 } else { 1 })
+}
