@@ -1,0 +1,74 @@
+//! Parsing of the numeric command-line arguments (comma-separated lists).
+
+use crate::{Error, Result};
+
+/// Parse exactly `n` comma-separated finite numbers; `flag` names the
+/// argument in the error.
+pub fn parse_numbers(flag: &str, s: &str, n: usize) -> Result<Vec<f64>> {
+    let parts: Vec<&str> = s.split(',').map(|p| p.trim()).collect();
+    if parts.len() != n {
+        return Err(Error::invalid(
+            flag,
+            format!("expected {n} comma-separated numbers, got {} in '{s}'", parts.len()),
+        ));
+    }
+    parts
+        .iter()
+        .map(|p| {
+            let v: f64 = p
+                .parse()
+                .map_err(|_| Error::invalid(flag, format!("'{p}' is not a number")))?;
+            if v.is_finite() {
+                Ok(v)
+            } else {
+                Err(Error::non_finite(format!("{flag} value '{p}'")))
+            }
+        })
+        .collect()
+}
+
+/// Parse `HxW` (height first) into positive sizes.
+pub fn parse_size(flag: &str, s: &str) -> Result<(usize, usize)> {
+    let (h, w) = s
+        .split_once(['x', 'X'])
+        .ok_or_else(|| Error::invalid(flag, format!("expected HxW, got '{s}'")))?;
+    let p = |v: &str| -> Result<usize> {
+        let n: usize = v
+            .trim()
+            .parse()
+            .map_err(|_| Error::invalid(flag, format!("'{v}' is not a positive integer")))?;
+        if n == 0 || n > 16384 {
+            return Err(Error::invalid(flag, format!("size {n} outside 1..=16384")));
+        }
+        Ok(n)
+    };
+    Ok((p(h)?, p(w)?))
+}
+
+/// Refuse to overwrite an existing output unless `force`.
+pub fn check_output(flag: &str, path: &std::path::Path, force: bool) -> Result<()> {
+    if !force && path.exists() {
+        return Err(Error::invalid(
+            flag,
+            format!("{} already exists (use --force to overwrite)", path.display()),
+        ));
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    #[test]
+    fn numbers_and_sizes() {
+        assert_eq!(parse_numbers("--K", "1, 2,3.5,-4", 4).unwrap(), vec![1.0, 2.0, 3.5, -4.0]);
+        assert!(parse_numbers("--K", "1,2,3", 4).unwrap_err().to_string().contains("--K"));
+        assert!(parse_numbers("--K", "1,nan,3,4", 4).is_err());
+        assert!(parse_numbers("--K", "1,inf,3,4", 4).is_err());
+        assert!(parse_numbers("--K", "1,x,3,4", 4).is_err());
+        assert_eq!(parse_size("--size", "240x320").unwrap(), (240, 320));
+        assert!(parse_size("--size", "0x320").is_err());
+        assert!(parse_size("--size", "240").is_err());
+        assert!(parse_size("--size", "99999999999999999999x2").is_err());
+    }
+}
