@@ -14,6 +14,7 @@ pub mod error;
 pub mod geometry;
 pub mod picture;
 pub mod real;
+pub mod report;
 pub mod tensor;
 
 pub use config::{Config, Dataset, Profile};

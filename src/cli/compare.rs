@@ -23,6 +23,9 @@ pub struct CompareArgs {
     /// STAGE one of geometry, crop, render, network. Repeatable.
     #[arg(long = "tol", value_name = "STAGE=ATOL,RTOL[,FRAC]")]
     pub tol: Vec<String>,
+    /// Also write an HTML report (index.html + img/*.png) into this folder.
+    #[arg(long, value_name = "DIR")]
+    pub report: Option<PathBuf>,
 }
 
 fn parse_tol(s: &str, tols: &mut Tolerances) -> Result<()> {
@@ -69,6 +72,14 @@ pub fn run(args: CompareArgs) -> Result<i32> {
     let a = Dump::read(&args.a)?;
     let b = Dump::read(&args.b)?;
     let report = compare(&a, &b, &tols);
+    if let Some(dir) = &args.report {
+        let labels = crate::report::ReportLabels {
+            a: args.a.display().to_string(),
+            b: args.b.display().to_string(),
+        };
+        let files = crate::report::write_report(dir, &a, &b, &report, &labels)?;
+        eprintln!("report: {}", files.index.display());
+    }
     if args.json {
         let s = serde_json::to_string_pretty(&report)
             .map_err(|e| Error::format("report", e.to_string()))?;
