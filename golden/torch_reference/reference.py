@@ -28,7 +28,7 @@ import torch
 import torchvision
 from torch import nn
 
-from weights import FocalPoseNet, generate_state_dict, load_state_dict, load_weights_file
+from weights import FocalPoseNet, generate_state_dict, load_state_dict, load_weights_file, temper_heads
 
 TORCH_CRATE_VERSION = "torch-reference-1"
 
@@ -71,7 +71,10 @@ def load_obj_vertices(path):
     """Vertex positions of an OBJ in the order ``tobj`` (triangulate,
     single_index) produces them for one model: a vertex is appended at the
     first appearance of its (v, vt, vn) index tuple while walking the faces
-    in file order, polygons fanned (a, b, c), (a, c, d), ..."""
+    in file order, polygons fanned (a, b, c), (a, c, d), ...
+
+    Positions are rounded to float32 like ``tobj`` stores them (the Rust
+    oracle's mesh points are those f32 values, widened exactly to f64)."""
     pos, out, seen = [], [], {}
     with open(path) as f:
         for line in f:
@@ -101,7 +104,7 @@ def load_obj_vertices(path):
                         if k not in seen:
                             seen[k] = len(out)
                             out.append(pos[k[0]])
-    return np.asarray(out, dtype=np.float64)
+    return np.asarray(out, dtype=np.float32).astype(np.float64)
 
 
 def crop_points(vertices, profile):
@@ -341,11 +344,19 @@ class TorchPosePredictor(nn.Module):
 def run_reference(case, rust_dump_path, dtype=torch.float32, device="cpu", perturb=None, taps=True):
     """Run the loop for ``case`` (dict: image, mesh, box, K, coarse, refiner,
     width_divisor) with renders from the Rust dump; returns a :class:`Dump`.
+    ``coarse``/``refiner``: a weights file, or an int seed of the generator
+    (heads tempered by :func:`weights.temper_heads`).
 
     ``perturb``: None, ``"aligned"`` (roi_align aligned=True) or
     ``"no_focal_propagation"`` (refiners crop with the coarse K)."""
     from PIL import Image
 
+    if str(device).startswith("cuda"):
+        # the comparison setting of issue 8: no TF32, deterministic kernels
+        torch.backends.cuda.matmul.allow_tf32 = False
+        torch.backends.cudnn.allow_tf32 = False
+        torch.backends.cudnn.benchmark = False
+        torch.use_deterministic_algorithms(True)
     rust, rmeta = read_dump(rust_dump_path)
     cfg = rmeta["config"]
     profile = cfg["profile"]
@@ -362,7 +373,7 @@ def run_reference(case, rust_dump_path, dtype=torch.float32, device="cpu", pertu
         net = FocalPoseNet(case.get("width_divisor", 1))
         src = case[stage]
         if isinstance(src, int):
-            load_state_dict(net, generate_state_dict(net, src))
+            load_state_dict(net, temper_heads(generate_state_dict(net, src)))
         else:
             load_weights_file(net, src)
         nets[stage] = net.to(device=device, dtype=dtype).eval()

@@ -3,6 +3,7 @@
     python run_cases.py inputs              # meshes + images under inputs/
     python run_cases.py selftest            # reference + hook on a synthetic dump
     python run_cases.py all [--bin PATH]    # Rust runs, torch runs, compare, goldens
+    python run_cases.py cuda                # torch float32 on CUDA vs the Rust dumps of `all`
 
 ``all`` runs ``focalpose run`` (f32 and f64, --dump-level full) for every
 case of ``cases.json``, runs the torch reference in float32 and float64 on
@@ -27,7 +28,7 @@ ROOT = os.path.abspath(os.path.join(HERE, "..", ".."))
 sys.path.insert(0, HERE)
 
 from reference import Dump, read_dump, run_reference  # noqa: E402
-from weights import FocalPoseNet, generate_state_dict, save_weights_safetensors  # noqa: E402
+from weights import FocalPoseNet, generate_state_dict, save_weights_safetensors, temper_heads  # noqa: E402
 
 OUT = os.path.join(HERE, "out")
 DUMPS = os.path.join(HERE, "dumps")
@@ -99,10 +100,10 @@ def make_inputs(cases):
 # ---------------------------------------------------------------- runs
 def weights_path(seed, wd):
     os.makedirs(OUT, exist_ok=True)
-    p = os.path.join(OUT, f"weights_seed{seed}_wd{wd}.safetensors")
+    p = os.path.join(OUT, f"weights_seed{seed}_wd{wd}_tempered.safetensors")
     if not os.path.exists(p):
         net = FocalPoseNet(wd)
-        save_weights_safetensors(generate_state_dict(net, seed), p)
+        save_weights_safetensors(temper_heads(generate_state_dict(net, seed)), p)
     return p
 
 
@@ -140,6 +141,19 @@ def keep_committed(c):
             return n in imgs
         return True
     return keep
+
+
+def docs_layout_copy(rust_path):
+    """A copy of a Rust dump with the activation taps in the documented
+    layout (``C x h x w``, batch dimension dropped; docs/dumps.md). The
+    Rust pipeline currently writes them as ``1 x C x h x w``."""
+    t, meta = read_dump(rust_path)
+    d = Dump(meta)
+    for n, v in t.items():
+        d.push(n, v[0] if ("/net/" in n and v.ndim == 4 and v.shape[0] == 1) else v)
+    out = rust_path.replace(".safetensors", "_docs_layout.safetensors")
+    d.save(out)
+    return out
 
 
 def compare_json(binp, a, b):
@@ -183,7 +197,7 @@ def hook_check(c, rust_path):
     models = {}
     for s in ("coarse", "refiner"):
         net = FocalPoseNet(c["width_divisor"])
-        R.load_state_dict(net, generate_state_dict(net, c[s]))
+        R.load_state_dict(net, temper_heads(generate_state_dict(net, c[s])))
         models[s] = R.TorchPosePredictor(net.eval(), renderer, pts, (cfg["net_h"], cfg["net_w"]), r, cfg["lambda"])
     TCO, K = R.init_theta(cfg, c["box"], c["K"], (h, w), verts, torch.float32, "cpu")
     hk = DumpHook(models["coarse"], profile=cfg["profile"], config=cfg)
@@ -236,7 +250,7 @@ def run_all(binp, cases, only=None):
             d.save(full)
             com = os.path.join(DUMPS, f"torch_{c['name']}_{tag}.safetensors")
             d.save(com, keep=keep_committed(c if not f64 else {}))
-            rep_full = compare_json(binp, full, rp)
+            rep_full = compare_json(binp, full, docs_layout_copy(rp))
             rep = compare_json(binp, com, rp)
             entry[tag] = {"passed": rep["n_failed"] == 0, "first_failure": rep["first_failure"],
                           "stages": stage_summary(rep), "full": {"passed": rep_full["n_failed"] == 0,
@@ -244,12 +258,24 @@ def run_all(binp, cases, only=None):
             print(c["name"], tag, "committed pass" if rep["n_failed"] == 0 else f"FAIL at {rep['first_failure']}",
                   "| full pass" if rep_full["n_failed"] == 0 else f"| full FAIL at {rep_full['first_failure']}")
         if c.get("hook_check"):
-            _, n = hook_check(c, os.path.join(OUT, f"rust_{c['name']}_f32.safetensors"))
+            hd, n = hook_check(c, os.path.join(OUT, f"rust_{c['name']}_f32.safetensors"))
+            hd.save(os.path.join(DUMPS, f"hook_{c['name']}_f32.safetensors"), keep=keep_committed({}))
             entry["hook_check"] = f"hook.py dump equals the reference bitwise on {n} tensors"
+        if c.get("perturbations"):
+            # the Rust side of the committed perturbed pair
+            rp = os.path.join(OUT, f"rust_{c['name']}_f32.safetensors")
+            rt, rmeta = read_dump(rp)
+            rd = Dump(rmeta)
+            for n, v in rt.items():
+                rd.push(n, v)
+            rd.meta["image"] = c["image"]
+            rd.meta["mesh"] = c["mesh"]
+            rd.save(os.path.join(DUMPS, f"rust_{c['name']}_f32.safetensors"),
+                    keep=keep_committed({"commit_images": c.get("perturbed_images", [])}))
         for p in c.get("perturbations", []):
             rp = os.path.join(OUT, f"rust_{c['name']}_f32.safetensors")
             d = run_reference(torch_case(c), rp, torch.float32, perturb=p)
-            keep = keep_committed({"commit_images": c.get("perturbed_images", [])})
+            keep = keep_committed({"commit_images": c.get("perturbed_images", []) if p == "aligned" else []})
             path = os.path.join(DUMPS, f"perturbed_{p}_{c['name']}_f32.safetensors")
             d.save(path, keep=keep)
             rep = compare_json(binp, path, rp)
@@ -300,3 +326,20 @@ if __name__ == "__main__":
         selftest()
     elif cmd == "all":
         run_all(binp, cases, only or None)
+    elif cmd == "cuda":
+        # torch float32 on CUDA against the Rust dumps of a previous `all`
+        # (CUBLAS_WORKSPACE_CONFIG=:4096:8 must be set for determinism)
+        res = {}
+        for c in cases:
+            if only and c["name"] not in only:
+                continue
+            rp = os.path.join(OUT, f"rust_{c['name']}_f32.safetensors")
+            d = run_reference(torch_case(c), rp, torch.float32, device="cuda")
+            path = os.path.join(OUT, f"torch_cuda_{c['name']}_f32.safetensors")
+            d.save(path)
+            rep = compare_json(binp, path, docs_layout_copy(rp))
+            res[c["name"]] = {"passed": rep["n_failed"] == 0, "first_failure": rep["first_failure"],
+                              "stages": stage_summary(rep), "device": torch.cuda.get_device_name()}
+            print(c["name"], "cuda", "pass" if rep["n_failed"] == 0 else f"FAIL at {rep['first_failure']}")
+        with open(os.path.join(OUT, "measured_errors_cuda.json"), "w") as f:
+            json.dump(res, f, indent=1, sort_keys=True)

@@ -182,3 +182,24 @@ def save_weights_safetensors(sd, path):
     """Write a generated state dict (float32 tensors, int64 counters)."""
     from safetensors.numpy import save_file
     save_file({k: np.ascontiguousarray(v) for k, v in sd.items()}, path)
+
+
+#: Scale applied to the head weights by :func:`temper_heads` (a power of two,
+#: so the scaling is exact in float32).
+HEAD_SCALE = 0.125
+
+
+def temper_heads(sd):
+    """Make untrained generated weights give a well-conditioned loop: the
+    head weights are multiplied by ``HEAD_SCALE`` and the biases set to the
+    identity update (``pose_fc.bias = [1,0,0, 0,1,0, 0,0,1]``: a1 = e1,
+    a2 = e2, vx = vy = 0, vz = 1; ``focal_length_fc.bias = 0``), so every
+    iteration moves the pose and focal a little (by the network's
+    image-dependent output) instead of collapsing the depth. The Rust tests
+    apply the same transform to ``generate_weights``."""
+    sd = dict(sd)
+    sd["pose_fc.weight"] = (sd["pose_fc.weight"] * np.float32(HEAD_SCALE)).astype(np.float32)
+    sd["focal_length_fc.weight"] = (sd["focal_length_fc.weight"] * np.float32(HEAD_SCALE)).astype(np.float32)
+    sd["pose_fc.bias"] = np.array([1, 0, 0, 0, 1, 0, 0, 0, 1], dtype=np.float32)
+    sd["focal_length_fc.bias"] = np.zeros(1, dtype=np.float32)
+    return sd
