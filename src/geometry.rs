@@ -243,3 +243,166 @@ impl<T: Real> BBox<T> {
         }
     }
 }
+
+// ---------------------------------------------------------------------------
+// Projection and boxes (SPEC 4.2), added for issue 2.
+// ---------------------------------------------------------------------------
+
+use crate::error::{ensure_finite, Error, Result};
+
+/// The release's robust-projection depth clamp `z_min = 0.1` (SPEC 4.2).
+pub const Z_MIN: f64 = 0.1;
+
+/// Validate intrinsics: finite, `fx > 0`, `fy > 0`.
+pub fn check_intrinsics<T: Real>(what: &str, k: &Intrinsics<T>) -> Result<()> {
+    ensure_finite(what, &[k.fx, k.fy, k.cx, k.cy])?;
+    if !(k.fx > T::zero() && k.fy > T::zero()) {
+        return Err(Error::invalid(
+            what,
+            format!("focal lengths must be > 0, got fx={} fy={}", k.fx, k.fy),
+        ));
+    }
+    Ok(())
+}
+
+/// Validate a pose: all 12 numbers finite.
+pub fn check_pose<T: Real>(what: &str, pose: &Pose<T>) -> Result<()> {
+    ensure_finite(what, &pose.values())
+}
+
+/// Validate a point set: non-empty and finite.
+pub fn check_points<T: Real>(what: &str, pts: &[Vec3<T>]) -> Result<()> {
+    if pts.is_empty() {
+        return Err(Error::invalid(what, "empty point set"));
+    }
+    if pts
+        .iter()
+        .any(|p| !(p[0].is_finite() && p[1].is_finite() && p[2].is_finite()))
+    {
+        return Err(Error::non_finite(what));
+    }
+    Ok(())
+}
+
+/// Validate a box: finite with `x2 > x1` and `y2 > y1` (non-zero area).
+pub fn check_bbox<T: Real>(what: &str, b: &BBox<T>) -> Result<()> {
+    ensure_finite(what, &b.to_array())?;
+    if !(b.x2 > b.x1 && b.y2 > b.y1) {
+        return Err(Error::invalid(
+            what,
+            format!(
+                "box must have x2 > x1 and y2 > y1, got [{}, {}, {}, {}]",
+                b.x1, b.y1, b.x2, b.y2
+            ),
+        ));
+    }
+    Ok(())
+}
+
+/// The 3x4 projection matrix `P = K [R | t]`, each entry summed
+/// `(K[i][0] M[0][j] + K[i][1] M[1][j]) + K[i][2] M[2][j]` like the release's
+/// `K @ TCO[:, :3]` (the zero entries of `K` included, so signed zeros match).
+pub fn projection_matrix<T: Real>(k: &Intrinsics<T>, pose: &Pose<T>) -> [[T; 4]; 3] {
+    let km = k.to_matrix();
+    let m = [
+        [pose.r[0][0], pose.r[0][1], pose.r[0][2], pose.t[0]],
+        [pose.r[1][0], pose.r[1][1], pose.r[1][2], pose.t[1]],
+        [pose.r[2][0], pose.r[2][1], pose.r[2][2], pose.t[2]],
+    ];
+    let mut p = [[T::zero(); 4]; 3];
+    for i in 0..3 {
+        for j in 0..4 {
+            p[i][j] = km[i][0] * m[0][j] + km[i][1] * m[1][j] + km[i][2] * m[2][j];
+        }
+    }
+    p
+}
+
+/// Homogeneous `suv = P [p; 1]`, summed left to right (`((P0 x + P1 y) + P2 z) + P3`).
+#[inline]
+fn suv<T: Real>(p: &[[T; 4]; 3], x: &Vec3<T>) -> [T; 3] {
+    let row = |r: &[T; 4]| r[0] * x[0] + r[1] * x[1] + r[2] * x[2] + r[3];
+    [row(&p[0]), row(&p[1]), row(&p[2])]
+}
+
+/// Plain pinhole projection `(u, v) = (s_u / s, s_v / s)` with
+/// `[s_u, s_v, s] = K (R p + t)` (release `project_points`, SPEC 4.2).
+/// Errors when a point has homogeneous depth `s <= 0` (behind the camera),
+/// when the point set is empty, or on non-finite input.
+pub fn project_points<T: Real>(
+    k: &Intrinsics<T>,
+    pose: &Pose<T>,
+    pts: &[Vec3<T>],
+) -> Result<Vec<[T; 2]>> {
+    check_intrinsics("project_points: K", k)?;
+    check_pose("project_points: pose", pose)?;
+    check_points("project_points: points", pts)?;
+    let p = projection_matrix(k, pose);
+    let mut out = Vec::with_capacity(pts.len());
+    for (i, x) in pts.iter().enumerate() {
+        let s = suv(&p, x);
+        if !(s[2] > T::zero()) {
+            return Err(Error::invalid(
+                "project_points: depth",
+                format!("point {i} has camera depth {} <= 0", s[2]),
+            ));
+        }
+        out.push([s[0] / s[2], s[1] / s[2]]);
+    }
+    ensure_finite("project_points: output", out.as_flattened())?;
+    Ok(out)
+}
+
+/// Robust projection (release `project_points_robust`, SPEC 4.2): like
+/// [`project_points`] but the homogeneous depth is clamped to `>= 0.1`
+/// before the division, so points behind the camera still give finite
+/// (meaningless but deterministic) pixels.
+pub fn project_points_robust<T: Real>(
+    k: &Intrinsics<T>,
+    pose: &Pose<T>,
+    pts: &[Vec3<T>],
+) -> Result<Vec<[T; 2]>> {
+    check_intrinsics("project_points_robust: K", k)?;
+    check_pose("project_points_robust: pose", pose)?;
+    check_points("project_points_robust: points", pts)?;
+    let p = projection_matrix(k, pose);
+    Ok(project_robust_with(&p, pts))
+}
+
+/// Robust projection with a precomputed [`projection_matrix`] (no checks).
+pub fn project_robust_with<T: Real>(p: &[[T; 4]; 3], pts: &[Vec3<T>]) -> Vec<[T; 2]> {
+    let zmin = T::from_f64(Z_MIN);
+    pts.iter()
+        .map(|x| {
+            let s = suv(p, x);
+            // torch.max(0.1, z): NaN never reaches here (inputs validated).
+            let z = if s[2] > zmin { s[2] } else { zmin };
+            [s[0] / z, s[1] / z]
+        })
+        .collect()
+}
+
+/// Axis-aligned box of projected points: `[min u, min v, max u, max v]`
+/// (release `boxes_from_uv`). Errors on an empty or non-finite set.
+pub fn bbox_from_points<T: Real>(uv: &[[T; 2]]) -> Result<BBox<T>> {
+    if uv.is_empty() {
+        return Err(Error::invalid(
+            "bbox_from_points: points",
+            "empty point set",
+        ));
+    }
+    ensure_finite("bbox_from_points: points", uv.as_flattened())?;
+    let mut b = BBox::new(uv[0][0], uv[0][1], uv[0][0], uv[0][1]);
+    for p in &uv[1..] {
+        b.x1 = b.x1.min(p[0]);
+        b.y1 = b.y1.min(p[1]);
+        b.x2 = b.x2.max(p[0]);
+        b.y2 = b.y2.max(p[1]);
+    }
+    Ok(b)
+}
+
+/// Transform every point: `R p + t` (release `transform_pts`).
+pub fn transform_points<T: Real>(pose: &Pose<T>, pts: &[Vec3<T>]) -> Vec<Vec3<T>> {
+    pts.iter().map(|p| pose.transform(p)).collect()
+}

@@ -8,10 +8,16 @@
 
 pub mod cli;
 pub mod config;
+pub mod crop;
 pub mod error;
 pub mod geometry;
+pub mod init;
+pub mod losses;
+pub mod metrics;
+pub mod nprandom;
 pub mod real;
 pub mod tensor;
+pub mod update;
 
 pub use config::{Config, Dataset, Profile};
 pub use error::{Error, Result};
