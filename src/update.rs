@@ -130,12 +130,23 @@ pub fn gram_schmidt<T: Real>(a1: &Vec3<T>, a2: &Vec3<T>) -> Result<Mat3<T>> {
     ])
 }
 
-/// Focal update (SPEC 4.5, eq. 3): `fx, fy` each multiplied by `exp(vf)`,
-/// `cx, cy` unchanged. Errors on non-finite input, `f <= 0`, or an overflow.
+/// `exp(vf)` as used by the focal update: the f64 `libm::exp` of `vf`,
+/// rounded to `T`. For f32 this is the correctly rounded `expf` (except in
+/// double-rounding cases, probability ~2^-29), a definition any port with an
+/// accurate f64 exp reproduces. PyTorch's CPU `torch.exp` (MKL VML) is not
+/// correctly rounded: it differs by 1 ulp on ~1% of inputs (measured: 41 of
+/// 4008 in [-3, 3], f32; f64 also within 1 ulp).
+pub fn focal_exp<T: Real>(vf: T) -> T {
+    T::from_f64(libm::exp(vf.to_f64()))
+}
+
+/// Focal update (SPEC 4.5, eq. 3): `fx, fy` each multiplied by `exp(vf)`
+/// ([`focal_exp`]), `cx, cy` unchanged. Errors on non-finite input, `f <= 0`,
+/// or an overflow.
 pub fn update_focal<T: Real>(k: &Intrinsics<T>, vf: T) -> Result<Intrinsics<T>> {
     check_intrinsics("update_focal: K", k)?;
     ensure_finite("update_focal: vf", &[vf])?;
-    let e = vf.exp();
+    let e = focal_exp(vf);
     let out = Intrinsics::new(e * k.fx, e * k.fy, k.cx, k.cy);
     check_intrinsics("update_focal: output K", &out)?;
     Ok(out)

@@ -15,7 +15,7 @@ use focalpose::losses::{
 };
 use focalpose::metrics::{aggregate, image_errors, median, EvalCase, PoseErrors};
 use focalpose::nprandom::{release_padding_ids, release_subset_ids, RandomState};
-use focalpose::update::{gram_schmidt, update_focal, update_pose, NetOutput};
+use focalpose::update::{focal_exp, gram_schmidt, update_focal, update_pose, NetOutput};
 use focalpose::{BBox, Intrinsics, Pose, Real, Tensor};
 use safetensors::SafeTensors;
 
@@ -389,8 +389,8 @@ fn roi_align_f32() {
     roi::<f32>(BITWISE);
 }
 
-/// `tol_exp`: K_out (different `exp` implementations: libm vs torch's
-/// vectorised Sleef); `tol_chain`: K_crop_out recomputed from our K_out.
+/// `tol_exp`: exp and K_out (our exp vs torch's MKL-VML exp: 1 ulp apart at
+/// most, K_out 2 ulp); `tol_chain`: K_crop_out recomputed from our K_out.
 fn update<T: Real>(tol_exp: Tol, tol_chain: Tol, tol_exact: Tol) {
     let bytes = load("update.safetensors");
     let g = G(SafeTensors::deserialize(&bytes).unwrap());
@@ -470,6 +470,14 @@ fn update<T: Real>(tol_exp: Tol, tol_chain: Tol, tol_exact: Tol) {
         tol_exact,
     );
     check("update/TCO_out", &tout, &g.out::<T>("TCO_out"), tol_exact);
+    let ex = g.input::<T>("exp_x");
+    let e: Vec<T> = ex.iter().map(|&x| focal_exp(x)).collect();
+    check(
+        "update/exp (4008 values in [-3, 3])",
+        &e,
+        &g.out::<T>("exp"),
+        tol_exp,
+    );
 }
 
 #[test]
@@ -478,6 +486,9 @@ fn update_f64() {
 }
 #[test]
 fn update_f32() {
+    // torch's float32 exp (MKL VML) is not correctly rounded: 41 of 4008
+    // golden values differ by 1 ulp from ours (correctly rounded); K_out then
+    // within 2 ulp and the K_crop_out chain within 1e-5 relative.
     update::<f32>(ulp(2), rel(1e-5, 1.0), BITWISE);
 }
 

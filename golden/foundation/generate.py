@@ -390,6 +390,11 @@ def stage_update():
         out[f"{dt}/K_out"] = Ko
         out[f"{dt}/K_crop_out"] = kco
         out[f"{dt}/TCO_out"] = apply_imagespace(Td, kco, t(v, dt), dR)
+    # torch.exp alone on a wide range of focal updates (batched like the release)
+    ex = np.concatenate([rng.uniform(-3, 3, size=4000), [0.0, -0.0, 1e-8, -1e-8, 0.5, -0.5, 2.0, -2.0]])
+    out["exp_x"] = t(ex, "f64")
+    for dt in DT:
+        out[f"{dt}/exp"] = torch.exp(t(ex, dt))
     save_file({k: v.contiguous() for k, v in out.items()}, f"{OUT}/update.safetensors")
 
 
