@@ -252,3 +252,26 @@ pub fn roi_align<T: Real>(
         });
     Tensor::from_vec(&[c, out_h, out_w], out)
 }
+
+/// One iteration's crop geometry per the configuration (SPEC 4.2-4.3): the
+/// DeepIM box with `lambda = cfg.lambda`, `r = cfg.crop_aspect_ratio(img_hw)`
+/// (both rounded to `T` once), and `K_crop` for `cfg.net_h x cfg.net_w`.
+/// `img_hw = (H, W)` of the full image.
+pub fn crop_for_iteration<T: Real>(
+    cfg: &crate::Config,
+    k: &Intrinsics<T>,
+    pose: &Pose<T>,
+    points: &[Vec3<T>],
+    img_hw: (usize, usize),
+) -> Result<(CropBox<T>, Intrinsics<T>)> {
+    if img_hw.0 == 0 || img_hw.1 == 0 {
+        return Err(Error::invalid(
+            "crop_for_iteration: image size",
+            format!("{img_hw:?} has a zero side"),
+        ));
+    }
+    let r = T::from_f64(cfg.crop_aspect_ratio(img_hw.0, img_hw.1));
+    let c = deepim_crop_box(k, pose, points, T::from_f64(cfg.lambda), r)?;
+    let kc = k_crop(k, &c.crop_box, cfg.net_h, cfg.net_w)?;
+    Ok((c, kc))
+}

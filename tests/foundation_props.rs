@@ -244,6 +244,27 @@ fn aggregates_follow_spec_thresholds() {
 }
 
 #[test]
+fn crop_for_iteration_matches_the_parts() {
+    let mut rng = Rng(5);
+    let pts = cube();
+    for (cfg, hw) in [
+        (Config::release(Dataset::Cars), (200, 300)),
+        (Config::paper(Dataset::Pix3d), (640, 640)),
+    ] {
+        let (k, pose) = (rng.k(), rng.pose());
+        let (c, kc) = focalpose::crop::crop_for_iteration(&cfg, &k, &pose, &pts, hw).unwrap();
+        let r = cfg.crop_aspect_ratio(hw.0, hw.1);
+        let c2 = deepim_crop_box(&k, &pose, &pts, 1.4, r).unwrap();
+        assert_eq!(c, c2);
+        assert_eq!(kc, k_crop(&k, &c2.crop_box, cfg.net_h, cfg.net_w).unwrap());
+        is_err(
+            focalpose::crop::crop_for_iteration(&cfg, &k, &pose, &pts, (0, 3)),
+            "zero image",
+        );
+    }
+}
+
+#[test]
 fn release_point_subset_matches_ids() {
     let pts: Vec<Vec3<f64>> = (0..1500).map(|i| [i as f64, 0.5, -1.0]).collect();
     let sub = release_point_subset(&pts, 2600, 2000).unwrap();
