@@ -264,6 +264,42 @@ fn crop_for_iteration_matches_the_parts() {
     }
 }
 
+/// SPEC 4.3's measured fact, re-checked with our own roi_align and K_crop: a
+/// Gaussian bump centred at pixel coordinate (u0, v0) (pixel c at coordinate
+/// c) lands, after cropping, at the centroid `K_crop` predicts:
+/// `u' = sx (u0 - x1) - 0.5` (the `cx'` of `k_crop` for a camera centred on it).
+#[test]
+fn k_crop_is_consistent_with_roi_align() {
+    let (h, w) = (120usize, 160usize);
+    for (u0, v0, b) in [
+        (70.3, 50.7, BBox::new(40.25, 20.5, 110.75, 85.0)),
+        (90.0, 60.0, BBox::new(55.0, 30.0, 125.0, 82.5)),
+    ] {
+        let sig = 3.0f64;
+        let img: Vec<f64> = (0..h * w)
+            .map(|i| {
+                let (r, c) = ((i / w) as f64, (i % w) as f64);
+                (-((c - u0).powi(2) + (r - v0).powi(2)) / (2.0 * sig * sig)).exp()
+            })
+            .collect();
+        let image = Tensor::from_vec(&[1, h, w], img).unwrap();
+        let (oh, ow) = (240, 320);
+        let crop = roi_align(&image, &b, oh, ow, 4).unwrap();
+        let (mut s, mut su, mut sv) = (0.0, 0.0, 0.0);
+        for (i, &v) in crop.data().iter().enumerate() {
+            s += v;
+            su += v * (i % ow) as f64;
+            sv += v * (i / ow) as f64;
+        }
+        // a camera whose principal point sits on the bump centre
+        let k = Intrinsics::new(500.0, 500.0, u0, v0);
+        let kc = k_crop(&k, &b, oh, ow).unwrap();
+        let (du, dv) = (su / s - kc.cx, sv / s - kc.cy);
+        println!("centroid offset vs K_crop: ({du:e}, {dv:e}) px");
+        assert!(du.abs() < 2e-4 && dv.abs() < 2e-4, "({du}, {dv})");
+    }
+}
+
 #[test]
 fn release_point_subset_matches_ids() {
     let pts: Vec<Vec3<f64>> = (0..1500).map(|i| [i as f64, 0.5, -1.0]).collect();
