@@ -118,6 +118,10 @@ pub fn k_crop<T: Real>(
     Ok(out)
 }
 
+/// Upper bound on the bilinear samples one [`roi_align`] call may take
+/// (`C x out_h x out_w x grid_h x grid_w`), checked before any allocation.
+pub const ROI_ALIGN_MAX_SAMPLES: u64 = 1 << 32;
+
 /// One bilinear sample of the torchvision kernel's precomputation: four
 /// flat pixel offsets and weights (all zero outside the image).
 #[derive(Clone, Copy)]
@@ -139,7 +143,7 @@ struct Tap<T> {
 /// `acc += ((w1 v1 + w2 v2) + w3 v3) + w4 v4` over `iy`, then `ix`; then
 /// `acc / count`. Parallel over channels and output rows; bitwise identical
 /// for any thread count. Errors: not `C x H x W`, empty, non-finite image or
-/// box, zero output size.
+/// box, zero output size, more than [`ROI_ALIGN_MAX_SAMPLES`] samples.
 pub fn roi_align<T: Real>(
     image: &Tensor<T>,
     crop_box: &BBox<T>,
@@ -181,6 +185,15 @@ pub fn roi_align<T: Real>(
     };
     let gh = grid(roi_h, out_h);
     let gw = grid(roi_w, out_w);
+    // adaptive sampling on a huge box could ask for billions of samples
+    let samples = (c as u128) * (out_h as u128) * (out_w as u128) * (gh as u128) * (gw as u128);
+    if samples > ROI_ALIGN_MAX_SAMPLES as u128 {
+        return Err(Error::Limit {
+            what: "roi_align: bilinear samples (C x out_h x out_w x grid_h x grid_w)".into(),
+            limit: ROI_ALIGN_MAX_SAMPLES,
+            got: samples.min(u64::MAX as u128) as u64,
+        });
+    }
     let count = T::from_usize((gh * gw).max(1));
     // Precompute taps per (ph, pw, iy, ix) in the kernel's order. The
     // sample coordinates depend on (ph, iy) and (pw, ix) separately.

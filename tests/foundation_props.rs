@@ -439,6 +439,12 @@ fn bad_input_roi_align() {
         roi_align(&Tensor::from_vec(&[1, 4, 4], d).unwrap(), &b, 2, 2, 4),
         "inf image",
     );
+    // adaptive sampling (sampling_ratio = 0) on a gigantic box: typed limit error
+    let e = is_err(
+        roi_align(&img, &BBox::new(0., 0., 1e9, 1e9), 2, 2, 0),
+        "huge adaptive grid",
+    );
+    assert!(matches!(e, Error::Limit { .. }), "{e}");
 }
 
 #[test]
