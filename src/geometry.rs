@@ -302,7 +302,7 @@ pub fn check_bbox<T: Real>(what: &str, b: &BBox<T>) -> Result<()> {
 /// The 3x4 projection matrix `P = K [R | t]`, each entry summed
 /// `(K[i][0] M[0][j] + K[i][1] M[1][j]) + K[i][2] M[2][j]` like the release's
 /// `K @ TCO[:, :3]` (the zero entries of `K` included, so signed zeros match).
-pub fn projection_matrix<T: Real>(k: &Intrinsics<T>, pose: &Pose<T>) -> [[T; 4]; 3] {
+pub(crate) fn projection_matrix<T: Real>(k: &Intrinsics<T>, pose: &Pose<T>) -> [[T; 4]; 3] {
     let km = k.to_matrix();
     let m = [
         [pose.r[0][0], pose.r[0][1], pose.r[0][2], pose.t[0]],
@@ -370,7 +370,7 @@ pub fn project_points_robust<T: Real>(
 }
 
 /// Robust projection with a precomputed [`projection_matrix`] (no checks).
-pub fn project_robust_with<T: Real>(p: &[[T; 4]; 3], pts: &[Vec3<T>]) -> Vec<[T; 2]> {
+pub(crate) fn project_robust_with<T: Real>(p: &[[T; 4]; 3], pts: &[Vec3<T>]) -> Vec<[T; 2]> {
     let zmin = T::from_f64(Z_MIN);
     pts.iter()
         .map(|x| {
@@ -402,7 +402,10 @@ pub fn bbox_from_points<T: Real>(uv: &[[T; 2]]) -> Result<BBox<T>> {
     Ok(b)
 }
 
-/// Transform every point: `R p + t` (release `transform_pts`).
-pub fn transform_points<T: Real>(pose: &Pose<T>, pts: &[Vec3<T>]) -> Vec<Vec3<T>> {
-    pts.iter().map(|p| pose.transform(p)).collect()
+/// Transform every point: `R p + t` (release `transform_pts`). Errors on a
+/// non-finite pose or points, or an empty point set.
+pub fn transform_points<T: Real>(pose: &Pose<T>, pts: &[Vec3<T>]) -> Result<Vec<Vec3<T>>> {
+    check_pose("transform_points: pose", pose)?;
+    check_points("transform_points: points", pts)?;
+    Ok(pts.iter().map(|p| pose.transform(p)).collect())
 }

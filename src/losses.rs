@@ -20,8 +20,14 @@ use crate::geometry::{
 use crate::update::{gram_schmidt, NetOutput};
 use crate::{Config, Intrinsics, Pose, Real};
 
-/// `huber_1(e)`: `0.5 e^2` if `e < 1`, else `e - 0.5` (SPEC 5).
-pub fn huber<T: Real>(e: T) -> T {
+/// `huber_1(e)`: `0.5 e^2` if `e < 1`, else `e - 0.5` (SPEC 5). Errors on a
+/// non-finite `e`.
+pub fn huber<T: Real>(e: T) -> Result<T> {
+    ensure_finite("huber: argument", &[e])?;
+    Ok(huber_raw(e))
+}
+
+fn huber_raw<T: Real>(e: T) -> T {
     if e < T::one() {
         T::from_f64(0.5) * (e * e)
     } else {
@@ -41,7 +47,7 @@ fn check_focal<T: Real>(what: &str, f: T) -> Result<()> {
 pub fn huber_focal<T: Real>(f_pred: T, f_gt: T) -> Result<T> {
     check_focal("huber_focal: f_pred", f_pred)?;
     check_focal("huber_focal: f_gt", f_gt)?;
-    Ok(huber((f_pred.ln() - f_gt.ln()).abs()))
+    Ok(huber_raw((f_pred.ln() - f_gt.ln()).abs()))
 }
 
 /// The release's broadcast Huber (SPEC 1): entry `i` is
@@ -69,7 +75,7 @@ pub fn huber_focal_broadcast<T: Real>(f_pred: &[T], f_gt: &[T]) -> Result<Vec<T>
             let lg = g.ln();
             let mut s = T::zero();
             for &l in &lp {
-                s += huber((l - lg).abs());
+                s += huber_raw((l - lg).abs());
             }
             s / n
         })

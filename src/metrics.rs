@@ -16,30 +16,31 @@ use crate::geometry::{
 use crate::{BBox, Intrinsics, Pose, Real};
 
 /// Rotation angle between two rotations, `||log(R_gt^T R_pred)||_F / sqrt 2`
-/// in radians, in `[0, pi]` (SPEC 7).
-pub fn rotation_error<T: Real>(r_gt: &Mat3<T>, r_pred: &Mat3<T>) -> T {
+/// in radians, in `[0, pi]` (SPEC 7). Errors on non-finite input.
+pub fn rotation_error<T: Real>(r_gt: &Mat3<T>, r_pred: &Mat3<T>) -> Result<T> {
+    ensure_finite("rotation_error: R_gt", r_gt.as_flattened())?;
+    ensure_finite("rotation_error: R_pred", r_pred.as_flattened())?;
     let a = mat_mul(&transpose(r_gt), r_pred);
     let two = T::from_f64(2.0);
     let c = (a[0][0] + a[1][1] + a[2][2] - T::one()) / two;
     let v = [a[2][1] - a[1][2], a[0][2] - a[2][0], a[1][0] - a[0][1]];
     let s = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt() / two;
-    s.atan2(c)
+    Ok(s.atan2(c))
 }
 
 /// IoU of two boxes with continuous coordinates (torchvision `box_iou`);
-/// an empty intersection or a non-positive union gives 0.
-pub fn iou<T: Real>(a: &BBox<T>, b: &BBox<T>) -> T {
+/// an empty intersection or a non-positive union gives 0. Errors on
+/// non-finite corners.
+pub fn iou<T: Real>(a: &BBox<T>, b: &BBox<T>) -> Result<T> {
+    ensure_finite("iou: box a", &a.to_array())?;
+    ensure_finite("iou: box b", &b.to_array())?;
     let z = T::zero();
     let area = |x: &BBox<T>| (x.x2 - x.x1).max(z) * (x.y2 - x.y1).max(z);
     let iw = (a.x2.min(b.x2) - a.x1.max(b.x1)).max(z);
     let ih = (a.y2.min(b.y2) - a.y1.max(b.y1)).max(z);
     let inter = iw * ih;
     let union = area(a) + area(b) - inter;
-    if union > z {
-        inter / union
-    } else {
-        z
-    }
+    Ok(if union > z { inter / union } else { z })
 }
 
 /// The per-image errors of SPEC 7.
@@ -131,12 +132,12 @@ pub fn image_errors<T: Real>(c: &EvalCase<'_, T>) -> Result<PoseErrors<T>> {
     let e_p = (s / n) / d_bbox;
     let e_f = (c.k_gt.fx - c.k_pred.fx).abs() / c.k_gt.fx.abs();
     let out = PoseErrors {
-        e_r: rotation_error(&c.pose_gt.r, &c.pose_pred.r),
+        e_r: rotation_error(&c.pose_gt.r, &c.pose_pred.r)?,
         e_t,
         e_rt,
         e_f,
         e_p,
-        iou: iou(&c.box_pred, &c.box_gt),
+        iou: iou(&c.box_pred, &c.box_gt)?,
     };
     ensure_finite(
         "image_errors: output",

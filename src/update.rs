@@ -47,7 +47,7 @@ impl<T: Real> NetOutput<T> {
 /// Fused multiply-add `a * b + c` with a single rounding (IEEE 754 fma,
 /// `f32::mul_add` / `f64::mul_add`; correctly rounded on every platform).
 #[inline]
-pub fn fma<T: Real>(a: T, b: T, c: T) -> T {
+pub(crate) fn fma<T: Real>(a: T, b: T, c: T) -> T {
     if T::BYTES == 4 {
         let (a, b, c) = (a.to_f64() as f32, b.to_f64() as f32, c.to_f64() as f32);
         T::from_f64(a.mul_add(b, c) as f64)
@@ -58,13 +58,13 @@ pub fn fma<T: Real>(a: T, b: T, c: T) -> T {
 
 /// Euclidean norm in torch's CPU order: `sqrt(fma(z, z, fma(y, y, x x)))`.
 #[inline]
-pub fn norm_fma<T: Real>(v: &Vec3<T>) -> T {
+pub(crate) fn norm_fma<T: Real>(v: &Vec3<T>) -> T {
     fma(v[2], v[2], fma(v[1], v[1], v[0] * v[0])).sqrt()
 }
 
 /// Cross product in torch's CPU order: each component `fma(a, b, -(c d))`.
 #[inline]
-pub fn cross_fma<T: Real>(a: &Vec3<T>, b: &Vec3<T>) -> Vec3<T> {
+pub(crate) fn cross_fma<T: Real>(a: &Vec3<T>, b: &Vec3<T>) -> Vec3<T> {
     [
         fma(a[1], b[2], -(a[2] * b[1])),
         fma(a[2], b[0], -(a[0] * b[2])),
@@ -102,8 +102,8 @@ fn normalise<T: Real>(what: &str, v: &Vec3<T>) -> Result<Vec3<T>> {
 /// 6D Gram-Schmidt (SPEC 4.5): `e1 = a1/|a1|`, `e3 = normalise(e1 x a2)`,
 /// `e2 = e3 x e1`; returns `[e1 e2 e3]` as COLUMNS. Norms and cross products
 /// use fused multiply-adds in the order PyTorch's CPU kernels (x86 AVX2 /
-/// AVX-512 builds) evaluate `torch.norm` and `torch.cross`, see [`norm_fma`],
-/// [`cross_fma`]; this makes f32 equal torch float32 bit for bit (near-parallel
+/// AVX-512 builds) evaluate `torch.norm` (`sqrt(fma(z, z, fma(y, y, x x)))`)
+/// and `torch.cross` (each component `fma(a, b, -(c d))`); this makes f32 equal torch float32 bit for bit (near-parallel
 /// `a1, a2` amplify any rounding difference by `1 / sin(angle)`). No epsilon:
 /// errors when `a1 = 0`, when `a1` and `a2` are exactly parallel (or `a2 = 0`,
 /// [`exactly_parallel`]), when the rounded `e1 x a2` still vanishes, or on
@@ -136,12 +136,14 @@ pub fn gram_schmidt<T: Real>(a1: &Vec3<T>, a2: &Vec3<T>) -> Result<Mat3<T>> {
 /// accurate f64 exp reproduces. PyTorch's CPU `torch.exp` (MKL VML) is not
 /// correctly rounded: it differs by 1 ulp on ~1% of inputs (measured: 41 of
 /// 4008 in [-3, 3], f32; f64 also within 1 ulp).
-pub fn focal_exp<T: Real>(vf: T) -> T {
+pub(crate) fn focal_exp<T: Real>(vf: T) -> T {
     T::from_f64(libm::exp(vf.to_f64()))
 }
 
-/// Focal update (SPEC 4.5, eq. 3): `fx, fy` each multiplied by `exp(vf)`
-/// ([`focal_exp`]), `cx, cy` unchanged. Errors on non-finite input, `f <= 0`,
+/// Focal update (SPEC 4.5, eq. 3): `fx, fy` each multiplied by `exp(vf)`,
+/// `cx, cy` unchanged. `exp(vf)` is the f64 `libm::exp` rounded to `T`: for
+/// f32 the correctly rounded `expf` (torch's MKL-VML `exp` is within 1 ulp of
+/// it; measured 41 of 4008 values differ). Errors on non-finite input, `f <= 0`,
 /// or an overflow.
 pub fn update_focal<T: Real>(k: &Intrinsics<T>, vf: T) -> Result<Intrinsics<T>> {
     check_intrinsics("update_focal: K", k)?;

@@ -15,7 +15,7 @@ use focalpose::losses::{
 };
 use focalpose::metrics::{aggregate, image_errors, median, EvalCase, PoseErrors};
 use focalpose::nprandom::{release_padding_ids, release_subset_ids, RandomState};
-use focalpose::update::{focal_exp, gram_schmidt, update_focal, update_pose, NetOutput};
+use focalpose::update::{gram_schmidt, update_focal, update_pose, NetOutput};
 use focalpose::{BBox, Intrinsics, Pose, Real, Tensor};
 use safetensors::SafeTensors;
 
@@ -214,7 +214,7 @@ fn projection<T: Real>(tol_uv: Tol, tol_cam: Tol) {
         let uv = project_points_robust(&k, &pose, &pts).unwrap();
         rob.extend(uv.iter().flatten());
         boxes.extend(bbox_from_points(&uv).unwrap().to_array());
-        cam.extend(transform_points(&pose, &pts).iter().flatten());
+        cam.extend(transform_points(&pose, &pts).unwrap().iter().flatten());
         match project_points(&k, &pose, &pts) {
             Ok(uvp) => {
                 assert_eq!(
@@ -471,7 +471,11 @@ fn update<T: Real>(tol_exp: Tol, tol_chain: Tol, tol_exact: Tol) {
     );
     check("update/TCO_out", &tout, &g.out::<T>("TCO_out"), tol_exact);
     let ex = g.input::<T>("exp_x");
-    let e: Vec<T> = ex.iter().map(|&x| focal_exp(x)).collect();
+    let unit = Intrinsics::new(T::one(), T::one(), T::zero(), T::zero());
+    let e: Vec<T> = ex
+        .iter()
+        .map(|&x| update_focal(&unit, x).unwrap().fx)
+        .collect();
     check(
         "update/exp (4008 values in [-3, 3])",
         &e,

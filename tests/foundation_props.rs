@@ -186,7 +186,7 @@ fn errors_are_zero_for_identical_poses() {
         let e = image_errors(&c).unwrap();
         assert_eq!([e.e_r, e.e_t, e.e_rt, e.e_f, e.e_p], [0.0; 5]);
         assert_eq!(e.iou, 1.0);
-        assert_eq!(rotation_error(&pose.r, &pose.r), 0.0);
+        assert_eq!(rotation_error(&pose.r, &pose.r).unwrap(), 0.0);
         let out = NetOutput::from_array([1., 0., 0., 0., 1., 0., 0., 0., 1., 0.]);
         let l = pose_loss(
             PoseLossReduction::MeanAllCoords,
@@ -213,7 +213,7 @@ fn rotation_error_is_accurate_near_pi() {
             [a.sin(), a.cos(), 0.],
             [0., 0., 1.],
         ];
-        let e = rotation_error(&focalpose::geometry::identity(), &r);
+        let e = rotation_error(&focalpose::geometry::identity(), &r).unwrap();
         assert!((e - a).abs() < 1e-15, "d={d}: {e} vs {a}");
     }
 }
@@ -605,6 +605,21 @@ fn bad_input_losses_metrics_random() {
     c.box_pred.x1 = NAN;
     is_err(image_errors(&c), "NaN predicted box");
     is_err(median::<f64>(&[]), "median empty");
+    let mut rn = focalpose::geometry::identity::<f64>();
+    rn[2][1] = NAN;
+    is_err(
+        rotation_error(&rn, &focalpose::geometry::identity()),
+        "rotation_error NaN",
+    );
+    is_err(
+        focalpose::metrics::iou(&b, &BBox::new(0., 0., INF, 1.)),
+        "iou inf",
+    );
+    is_err(focalpose::losses::huber(NAN), "huber NaN");
+    is_err(
+        focalpose::geometry::transform_points(&pose, &[[NAN, 0., 0.]]),
+        "transform NaN",
+    );
     is_err(median(&[1.0, NAN]), "median NaN");
     is_err(aggregate::<f64>(&[]), "aggregate empty");
     is_err(
