@@ -9,12 +9,18 @@
 pub mod cli;
 pub mod compare;
 pub mod config;
+pub mod crop;
 pub mod dump;
 pub mod error;
 pub mod geometry;
+pub mod init;
+pub mod losses;
+pub mod metrics;
+pub mod nprandom;
 pub mod picture;
 pub mod real;
 pub mod tensor;
+pub mod update;
 
 pub use config::{Config, Dataset, Profile};
 pub use error::{Error, Result};
