@@ -10,7 +10,9 @@ pub mod cli;
 pub mod config;
 pub mod error;
 pub mod geometry;
+pub mod mesh;
 pub mod real;
+pub mod render;
 pub mod tensor;
 
 pub use config::{Config, Dataset, Profile};
