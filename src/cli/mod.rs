@@ -4,6 +4,8 @@
 
 use clap::{Parser, Subcommand};
 
+mod render;
+
 /// FocalPose reference implementation: deterministic CPU oracle.
 #[derive(Debug, Parser)]
 #[command(name = "focalpose", version, about)]
@@ -14,7 +16,10 @@ pub struct Cli {
 
 /// The subcommands.
 #[derive(Debug, Subcommand)]
-pub enum Command {}
+pub enum Command {
+    /// Render a mesh with the reference renderer (SPEC 4.4).
+    Render(render::RenderArgs),
+}
 
 /// Parse the arguments, run, and return the exit status.
 pub fn main() -> i32 {
@@ -26,5 +31,7 @@ pub fn main() -> i32 {
             return code;
         }
     };
-    match cli.command {}
+    match cli.command {
+        Command::Render(a) => render::run(&a),
+    }
 }

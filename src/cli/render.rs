@@ -1,0 +1,248 @@
+//! `focalpose render`: render a mesh with the reference renderer (SPEC 4.4)
+//! and write the colour PNG plus optional depth, mask and id outputs. Every
+//! output goes to a temporary file first and is renamed into place.
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use clap::Args;
+
+use crate::geometry::{Intrinsics, Pose};
+use crate::mesh::{LoadOptions, Mesh};
+use crate::render::{write_atomic, RenderOutput, RenderParams, Renderer};
+use crate::{Error, Result};
+
+/// Arguments of `focalpose render`.
+#[derive(Debug, Args)]
+pub struct RenderArgs {
+    /// OBJ mesh (with its MTL and textures next to it).
+    #[arg(long)]
+    pub mesh: PathBuf,
+    /// Intrinsics `fx,fy,cx,cy` in pixels.
+    #[arg(long = "K", allow_hyphen_values = true)]
+    pub k: String,
+    /// TCO as 12 numbers: `r00,r01,...,r22,tx,ty,tz` (row-major R, then t).
+    #[arg(long, allow_hyphen_values = true)]
+    pub pose: String,
+    /// Image size `HxW` (height first).
+    #[arg(long)]
+    pub size: String,
+    /// Pixel offset `ox,oy` (SPEC 1: paper 0,0; release 0.5,0.5).
+    #[arg(long, default_value = "0,0", allow_hyphen_values = true)]
+    pub offset: String,
+    /// Rays per pixel per axis (1 = the oracle).
+    #[arg(long, default_value_t = 1)]
+    pub supersample: usize,
+    /// Output colour PNG.
+    #[arg(short = 'o', long = "output")]
+    pub output: PathBuf,
+    /// Depth output (metres, 0 where empty): `.npy` or `.safetensors` (f64).
+    #[arg(long)]
+    pub depth: Option<PathBuf>,
+    /// Mask output PNG (255 = object).
+    #[arg(long)]
+    pub mask: Option<PathBuf>,
+    /// Triangle ids (u32, 4294967295 = empty) and barycentrics, `.safetensors`.
+    #[arg(long)]
+    pub ids: Option<PathBuf>,
+    /// Overwrite existing outputs.
+    #[arg(long)]
+    pub force: bool,
+    /// Fall back to Kd when a texture is missing or unreadable.
+    #[arg(long)]
+    pub texture_fallback: bool,
+}
+
+fn numbers(what: &str, s: &str, n: usize) -> Result<Vec<f64>> {
+    let v: std::result::Result<Vec<f64>, _> =
+        s.split(',').map(|x| x.trim().parse::<f64>()).collect();
+    let v = v.map_err(|e| Error::invalid(what, format!("{s:?}: {e}")))?;
+    if v.len() != n {
+        return Err(Error::shape(
+            what,
+            format!("{n} comma-separated numbers"),
+            format!("{} in {s:?}", v.len()),
+        ));
+    }
+    crate::error::ensure_finite(what, &v)?;
+    Ok(v)
+}
+
+fn size(s: &str) -> Result<(usize, usize)> {
+    let bad = || Error::invalid("--size", format!("{s:?} (expected HxW, e.g. 240x320)"));
+    let (h, w) = s.split_once(['x', 'X']).ok_or_else(bad)?;
+    let h = h.trim().parse::<usize>().map_err(|_| bad())?;
+    let w = w.trim().parse::<usize>().map_err(|_| bad())?;
+    Ok((h, w))
+}
+
+/// Parse the arguments into render parameters (no file access).
+pub fn params(a: &RenderArgs) -> Result<RenderParams> {
+    let k = numbers("--K", &a.k, 4)?;
+    let p = numbers("--pose", &a.pose, 12)?;
+    let o = numbers("--offset", &a.offset, 2)?;
+    let (h, w) = size(&a.size)?;
+    let r = [[p[0], p[1], p[2]], [p[3], p[4], p[5]], [p[6], p[7], p[8]]];
+    let mut rp = RenderParams::new(
+        h,
+        w,
+        Intrinsics::new(k[0], k[1], k[2], k[3]),
+        Pose::new(r, [p[9], p[10], p[11]]),
+        [o[0], o[1]],
+    );
+    rp.supersample = a.supersample;
+    rp.validate()?;
+    Ok(rp)
+}
+
+fn ext(p: &Path) -> String {
+    p.extension()
+        .map(|e| e.to_string_lossy().to_ascii_lowercase())
+        .unwrap_or_default()
+}
+
+/// `.npy` (format 1.0) bytes of a little-endian f64 `H x W` array.
+pub fn npy_f64(h: usize, w: usize, data: &[f64]) -> Vec<u8> {
+    let mut header = format!("{{'descr': '<f8', 'fortran_order': False, 'shape': ({h}, {w}), }}");
+    let total = 10 + header.len() + 1;
+    header.push_str(&" ".repeat((64 - total % 64) % 64));
+    header.push('\n');
+    let mut out = b"\x93NUMPY\x01\x00".to_vec();
+    out.extend_from_slice(&(header.len() as u16).to_le_bytes());
+    out.extend_from_slice(header.as_bytes());
+    for x in data {
+        out.extend_from_slice(&x.to_le_bytes());
+    }
+    out
+}
+
+fn safetensors_bytes(
+    path: &Path,
+    tensors: Vec<(&str, safetensors::Dtype, Vec<usize>, Vec<u8>)>,
+) -> Result<Vec<u8>> {
+    let views: Vec<(String, safetensors::tensor::TensorView<'_>)> = tensors
+        .iter()
+        .map(|(n, d, s, b)| {
+            let v = safetensors::tensor::TensorView::new(*d, s.clone(), b)
+                .map_err(|e| Error::format(path.display().to_string(), e.to_string()))?;
+            Ok((n.to_string(), v))
+        })
+        .collect::<Result<_>>()?;
+    safetensors::serialize(views, None)
+        .map_err(|e| Error::format(path.display().to_string(), e.to_string()))
+}
+
+fn write_outputs(a: &RenderArgs, out: &RenderOutput) -> Result<()> {
+    let (h, w) = (out.height, out.width);
+    out.save_png(&a.output)?;
+    if let Some(p) = &a.depth {
+        let bytes = match ext(p).as_str() {
+            "npy" => npy_f64(h, w, &out.depth),
+            "safetensors" => {
+                let b: Vec<u8> = out.depth.iter().flat_map(|x| x.to_le_bytes()).collect();
+                safetensors_bytes(p, vec![("depth", safetensors::Dtype::F64, vec![h, w], b)])?
+            }
+            e => {
+                return Err(Error::invalid(
+                    "--depth",
+                    format!("{}: unsupported extension {e:?} (use .npy or .safetensors; TIFF is not built in)", p.display()),
+                ))
+            }
+        };
+        write_atomic(p, &bytes)?;
+    }
+    if let Some(p) = &a.mask {
+        out.save_mask_png(p)?;
+    }
+    if let Some(p) = &a.ids {
+        let ids: Vec<u8> = out
+            .triangle_id
+            .iter()
+            .flat_map(|x| x.to_le_bytes())
+            .collect();
+        let bary: Vec<u8> = out
+            .barycentric
+            .iter()
+            .flat_map(|b| b.iter().flat_map(|x| x.to_le_bytes()))
+            .collect();
+        let depth: Vec<u8> = out.depth.iter().flat_map(|x| x.to_le_bytes()).collect();
+        let bytes = safetensors_bytes(
+            p,
+            vec![
+                ("triangle_id", safetensors::Dtype::U32, vec![h, w], ids),
+                ("barycentric", safetensors::Dtype::F64, vec![h, w, 2], bary),
+                ("depth", safetensors::Dtype::F64, vec![h, w], depth),
+            ],
+        )?;
+        write_atomic(p, &bytes)?;
+    }
+    Ok(())
+}
+
+fn execute(a: &RenderArgs) -> Result<RenderOutput> {
+    let rp = params(a)?;
+    if let Some(p) = &a.depth {
+        if !matches!(ext(p).as_str(), "npy" | "safetensors") {
+            return Err(Error::invalid(
+                "--depth",
+                format!("{}: use .npy or .safetensors", p.display()),
+            ));
+        }
+    }
+    if let Some(p) = &a.ids {
+        if ext(p) != "safetensors" {
+            return Err(Error::invalid(
+                "--ids",
+                format!("{}: use .safetensors", p.display()),
+            ));
+        }
+    }
+    let outs: Vec<&PathBuf> = std::iter::once(&a.output)
+        .chain(a.depth.iter())
+        .chain(a.mask.iter())
+        .chain(a.ids.iter())
+        .collect();
+    for (i, p) in outs.iter().enumerate() {
+        if outs[..i].contains(p) {
+            return Err(Error::invalid(
+                "output path",
+                format!("{} given twice", p.display()),
+            ));
+        }
+        if p.exists() && !a.force {
+            return Err(Error::invalid(
+                "output path",
+                format!("{} exists (use --force to overwrite)", p.display()),
+            ));
+        }
+    }
+    let opts = LoadOptions {
+        texture_fallback_to_kd: a.texture_fallback,
+        ..LoadOptions::default()
+    };
+    let mesh = Mesh::load_obj(&a.mesh, &opts)?;
+    let r = Renderer::new(Arc::new(mesh))?;
+    let out = r.render(&rp)?;
+    write_outputs(a, &out)?;
+    Ok(out)
+}
+
+/// Run the subcommand: 0 on success, 2 on bad input (message on stderr).
+pub fn run(a: &RenderArgs) -> i32 {
+    match execute(a) {
+        Ok(out) => {
+            println!(
+                "rendered {}x{}: {} object pixels -> {}",
+                out.height,
+                out.width,
+                out.hit_count(),
+                a.output.display()
+            );
+            0
+        }
+        Err(e) => {
+            eprintln!("error: {e}");
+            2
+        }
+    }
+}
