@@ -15,10 +15,12 @@ pub mod error;
 pub mod geometry;
 pub mod init;
 pub mod losses;
+pub mod mesh;
 pub mod metrics;
 pub mod nprandom;
 pub mod picture;
 pub mod real;
+pub mod render;
 pub mod tensor;
 pub mod update;
 

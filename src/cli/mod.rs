@@ -1,10 +1,16 @@
 //! The `focalpose` command line (clap). Each subcommand lives in its own
-//! file; `run` returns the process exit status (0 ok, 1 a check failed,
-//! 2 bad input).
+//! file; `main` returns the process exit status (0 ok, 1 a check failed,
+//! 2 bad input). A panic never reaches the user as exit 101: bad input is an
+//! `Error` (printed as `error: ...`, exit 2).
 
 use clap::{Parser, Subcommand};
 
+mod args;
 mod compare;
+mod demo;
+mod forward;
+mod render;
+mod run;
 
 /// FocalPose reference implementation: deterministic CPU oracle.
 #[derive(Debug, Parser)]
@@ -17,8 +23,16 @@ pub struct Cli {
 /// The subcommands.
 #[derive(Debug, Subcommand)]
 pub enum Command {
+    /// Estimate pose and focal length of a known object in one image.
+    Run(run::RunArgs),
+    /// Run the embedded demo (oracle and untrained network predictors).
+    Demo(demo::DemoArgs),
     /// Compare two stage dumps (exit 1 when a tensor is over tolerance).
     Compare(compare::CompareArgs),
+    /// Render a mesh with the reference renderer (SPEC 4.4).
+    Render(render::RenderArgs),
+    /// Run the FocalPose network on an input tensor (SPEC 3).
+    Forward(forward::ForwardArgs),
 }
 
 /// Parse the arguments, run, and return the exit status.
@@ -32,7 +46,11 @@ pub fn main() -> i32 {
         }
     };
     let result = match cli.command {
+        Command::Run(a) => run::run(a),
+        Command::Demo(a) => demo::run(a),
         Command::Compare(a) => compare::run(a),
+        Command::Render(a) => return render::run(&a),
+        Command::Forward(a) => forward::run(&a).map(|()| 0),
     };
     match result {
         Ok(code) => code,
