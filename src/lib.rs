@@ -11,6 +11,7 @@ pub mod config;
 pub mod error;
 pub mod geometry;
 pub mod real;
+pub mod resnet;
 pub mod tensor;
 
 pub use config::{Config, Dataset, Profile};

@@ -1,0 +1,411 @@
+//! Layers of the network F with PyTorch semantics (SPEC 3): conv2d with
+//! BatchNorm (eval mode, eps 1e-5) folded into the weights and a bias,
+//! ReLU, max-pool 3x3 / stride 2 / pad 1, global average pool and linear
+//! layers.
+//!
+//! Layout: one sample at a time, channels-first (`C x H x W`, row-major).
+//! A convolution is the GEMM `out[Cout, Ho*Wo] = W[Cout, Cin*k*k] *
+//! cols[Cin*k*k, Ho*Wo]` on faer: a 1x1 stride-1 conv uses the input itself
+//! as `cols` (no copy), a 1x1 stride-2 conv a subsampled copy, other convs
+//! an im2col built in chunks of output rows (at most [`IM2COL_LIMIT`]
+//! elements at once, so memory stays bounded for large inputs).
+//!
+//! Determinism (SPEC 0): faer's GEMM splits work over output blocks only,
+//! so its bits do not depend on the thread count (checked by the tests);
+//! every other loop is parallel over outputs with a sequential reduction.
+//! Chunk sizes depend only on the layer shapes, never on the thread count
+//! or the batch.
+
+use crate::Real;
+use rayon::prelude::*;
+use std::any::TypeId;
+
+/// Maximum number of elements of one im2col chunk.
+pub const IM2COL_LIMIT: usize = 1 << 22;
+
+/// BatchNorm epsilon (PyTorch default).
+pub const BN_EPS: f64 = 1e-5;
+
+/// The faer parallelism for the current rayon pool.
+fn par() -> faer::Par {
+    let n = rayon::current_num_threads();
+    if n <= 1 {
+        faer::Par::Seq
+    } else {
+        faer::Par::rayon(n)
+    }
+}
+
+fn gemm_impl<T: faer::traits::ComplexField + Copy>(
+    m: usize,
+    n: usize,
+    k: usize,
+    a: &[T],
+    lda: usize,
+    b: &[T],
+    ldb: usize,
+    c: &mut [T],
+    ldc: usize,
+) {
+    // Row-major C = A B is column-major C^T = B^T A^T (same memory).
+    let bt = faer::MatRef::from_column_major_slice_with_stride(b, n, k, ldb);
+    let at = faer::MatRef::from_column_major_slice_with_stride(a, k, m, lda);
+    let ct = faer::MatMut::from_column_major_slice_with_stride_mut(c, n, m, ldc);
+    // Mat-vec shapes run sequentially: faer's threaded mat-vec splits the
+    // reduction axis (SPEC 0).
+    let par = if m == 1 || n == 1 {
+        faer::Par::Seq
+    } else {
+        par()
+    };
+    faer::linalg::matmul::matmul(ct, faer::Accum::Replace, bt, at, T::one_impl(), par);
+}
+
+/// `c = a * b` with row-major operands: `a` is `m x k` (row stride `lda`),
+/// `b` is `k x n` (row stride `ldb`), `c` is `m x n` (row stride `ldc`).
+/// Dispatches to faer for `f32`/`f64` (the only `Real` types).
+#[allow(clippy::too_many_arguments)]
+pub fn gemm<T: Real>(
+    m: usize,
+    n: usize,
+    k: usize,
+    a: &[T],
+    lda: usize,
+    b: &[T],
+    ldb: usize,
+    c: &mut [T],
+    ldc: usize,
+) {
+    if m == 0 || n == 0 {
+        return;
+    }
+    if TypeId::of::<T>() == TypeId::of::<f32>() {
+        // SAFETY: T is f32 (same type, same layout).
+        let (a, b, c) = unsafe {
+            (
+                std::slice::from_raw_parts(a.as_ptr() as *const f32, a.len()),
+                std::slice::from_raw_parts(b.as_ptr() as *const f32, b.len()),
+                std::slice::from_raw_parts_mut(c.as_mut_ptr() as *mut f32, c.len()),
+            )
+        };
+        gemm_impl::<f32>(m, n, k, a, lda, b, ldb, c, ldc);
+    } else if TypeId::of::<T>() == TypeId::of::<f64>() {
+        // SAFETY: T is f64 (same type, same layout).
+        let (a, b, c) = unsafe {
+            (
+                std::slice::from_raw_parts(a.as_ptr() as *const f64, a.len()),
+                std::slice::from_raw_parts(b.as_ptr() as *const f64, b.len()),
+                std::slice::from_raw_parts_mut(c.as_mut_ptr() as *mut f64, c.len()),
+            )
+        };
+        gemm_impl::<f64>(m, n, k, a, lda, b, ldb, c, ldc);
+    } else {
+        unreachable!("Real is implemented for f32 and f64 only");
+    }
+}
+
+/// A convolution (no bias in the checkpoint) followed by an eval-mode
+/// BatchNorm, folded: `w' = w * g`, `b' = beta - mean * g` with
+/// `g = gamma / sqrt(var + eps)`, all computed in `T` from the f32
+/// checkpoint values.
+#[derive(Debug, Clone)]
+pub struct ConvBn<T> {
+    /// Input channels.
+    pub cin: usize,
+    /// Output channels.
+    pub cout: usize,
+    /// Square kernel size.
+    pub k: usize,
+    /// Stride.
+    pub stride: usize,
+    /// Zero padding on each side.
+    pub pad: usize,
+    /// Folded weights, `cout x (cin * k * k)` row-major.
+    pub w: Vec<T>,
+    /// Folded bias, `cout`.
+    pub b: Vec<T>,
+}
+
+impl<T: Real> ConvBn<T> {
+    /// Fold `conv_w` (`cout x cin x k x k`) with the BN parameters.
+    #[allow(clippy::too_many_arguments)]
+    pub fn fold(
+        cin: usize,
+        cout: usize,
+        k: usize,
+        stride: usize,
+        pad: usize,
+        conv_w: &[f32],
+        gamma: &[f32],
+        beta: &[f32],
+        mean: &[f32],
+        var: &[f32],
+    ) -> Self {
+        let kk = cin * k * k;
+        let mut w = vec![T::zero(); cout * kk];
+        let mut b = vec![T::zero(); cout];
+        let eps = T::from_f64(BN_EPS);
+        for c in 0..cout {
+            let g = T::from_f32(gamma[c]) / (T::from_f32(var[c]) + eps).sqrt();
+            b[c] = T::from_f32(beta[c]) - T::from_f32(mean[c]) * g;
+            for i in 0..kk {
+                w[c * kk + i] = T::from_f32(conv_w[c * kk + i]) * g;
+            }
+        }
+        ConvBn {
+            cin,
+            cout,
+            k,
+            stride,
+            pad,
+            w,
+            b,
+        }
+    }
+
+    /// Output spatial size for an `h x w` input.
+    pub fn out_size(&self, h: usize, w: usize) -> (usize, usize) {
+        (
+            (h + 2 * self.pad - self.k) / self.stride + 1,
+            (w + 2 * self.pad - self.k) / self.stride + 1,
+        )
+    }
+
+    /// Multiply-accumulates for an `h x w` input.
+    pub fn macs(&self, h: usize, w: usize) -> u64 {
+        let (ho, wo) = self.out_size(h, w);
+        (self.cout * self.cin * self.k * self.k * ho * wo) as u64
+    }
+
+    /// `relu?(conv(x) + b (+ residual))` for one sample `x` (`cin x h x w`);
+    /// returns the `cout x ho x wo` output and its size.
+    pub fn forward(
+        &self,
+        x: &[T],
+        h: usize,
+        w: usize,
+        residual: Option<&[T]>,
+        relu: bool,
+    ) -> (Vec<T>, usize, usize) {
+        let (ho, wo) = self.out_size(h, w);
+        let hw = ho * wo;
+        let kk = self.cin * self.k * self.k;
+        let mut out = vec![T::zero(); self.cout * hw];
+        if self.k == 1 && self.stride == 1 && self.pad == 0 {
+            gemm(self.cout, hw, kk, &self.w, kk, x, h * w, &mut out, hw);
+        } else if self.k == 1 && self.pad == 0 {
+            let s = self.stride;
+            let mut sub = vec![T::zero(); self.cin * hw];
+            sub.par_chunks_mut(hw).enumerate().for_each(|(c, dst)| {
+                let src = &x[c * h * w..(c + 1) * h * w];
+                for oy in 0..ho {
+                    for ox in 0..wo {
+                        dst[oy * wo + ox] = src[oy * s * w + ox * s];
+                    }
+                }
+            });
+            gemm(self.cout, hw, kk, &self.w, kk, &sub, hw, &mut out, hw);
+        } else {
+            let rows_per_chunk = (IM2COL_LIMIT / (kk * wo)).clamp(1, ho);
+            let mut cols = vec![T::zero(); kk * rows_per_chunk * wo];
+            let mut r0 = 0;
+            while r0 < ho {
+                let r1 = (r0 + rows_per_chunk).min(ho);
+                let n = (r1 - r0) * wo;
+                self.im2col(x, h, w, wo, r0, r1, &mut cols[..kk * n]);
+                gemm(
+                    self.cout,
+                    n,
+                    kk,
+                    &self.w,
+                    kk,
+                    &cols[..kk * n],
+                    n,
+                    &mut out[r0 * wo..],
+                    hw,
+                );
+                r0 = r1;
+            }
+        }
+        epilogue(&mut out, hw, &self.b, residual, relu);
+        (out, ho, wo)
+    }
+
+    /// im2col of output rows `r0..r1` into `cols` (`kk x (r1-r0)*wo`).
+    #[allow(clippy::too_many_arguments)]
+    fn im2col(&self, x: &[T], h: usize, w: usize, wo: usize, r0: usize, r1: usize, cols: &mut [T]) {
+        let n = (r1 - r0) * wo;
+        let (k, s, p) = (self.k, self.stride, self.pad);
+        cols.par_chunks_mut(n).enumerate().for_each(|(r, dst)| {
+            let ci = r / (k * k);
+            let ky = (r / k) % k;
+            let kx = r % k;
+            let src = &x[ci * h * w..(ci + 1) * h * w];
+            for oy in r0..r1 {
+                let row = &mut dst[(oy - r0) * wo..(oy - r0 + 1) * wo];
+                let iy = (oy * s + ky) as isize - p as isize;
+                if iy < 0 || iy >= h as isize {
+                    row.fill(T::zero());
+                    continue;
+                }
+                let srow = &src[iy as usize * w..(iy as usize + 1) * w];
+                for (ox, d) in row.iter_mut().enumerate() {
+                    let ix = (ox * s + kx) as isize - p as isize;
+                    *d = if ix < 0 || ix >= w as isize {
+                        T::zero()
+                    } else {
+                        srow[ix as usize]
+                    };
+                }
+            }
+        });
+    }
+}
+
+/// `out[c, :] = relu?(out[c, :] + b[c] (+ residual[c, :]))`, parallel over
+/// channels.
+fn epilogue<T: Real>(out: &mut [T], hw: usize, b: &[T], residual: Option<&[T]>, relu: bool) {
+    out.par_chunks_mut(hw).enumerate().for_each(|(c, row)| {
+        let bc = b[c];
+        match residual {
+            Some(res) => {
+                let r = &res[c * hw..(c + 1) * hw];
+                for (v, &rv) in row.iter_mut().zip(r) {
+                    *v = (*v + bc) + rv;
+                }
+            }
+            None => {
+                for v in row.iter_mut() {
+                    *v += bc;
+                }
+            }
+        }
+        if relu {
+            for v in row.iter_mut() {
+                if !(*v > T::zero()) {
+                    *v = T::zero();
+                }
+            }
+        }
+    });
+}
+
+/// Max-pool 3x3, stride 2, padding 1 over one sample (`c x h x w`):
+/// padded positions never win (only in-bounds inputs are compared).
+pub fn maxpool3s2<T: Real>(x: &[T], c: usize, h: usize, w: usize) -> (Vec<T>, usize, usize) {
+    let ho = (h + 2 - 3) / 2 + 1;
+    let wo = (w + 2 - 3) / 2 + 1;
+    let mut out = vec![T::zero(); c * ho * wo];
+    out.par_chunks_mut(ho * wo)
+        .enumerate()
+        .for_each(|(ci, dst)| {
+            let src = &x[ci * h * w..(ci + 1) * h * w];
+            for oy in 0..ho {
+                let y0 = (oy * 2).saturating_sub(1);
+                let y1 = (oy * 2 + 2).min(h);
+                for ox in 0..wo {
+                    let x0 = (ox * 2).saturating_sub(1);
+                    let x1 = (ox * 2 + 2).min(w);
+                    let mut m = src[y0 * w + x0];
+                    for yy in y0..y1 {
+                        for xx in x0..x1 {
+                            let v = src[yy * w + xx];
+                            if v > m {
+                                m = v;
+                            }
+                        }
+                    }
+                    dst[oy * wo + ox] = m;
+                }
+            }
+        });
+    (out, ho, wo)
+}
+
+/// Global average over `h*w` of each channel: sequential sum in index
+/// order, divided by `h*w`.
+pub fn global_avg_pool<T: Real>(x: &[T], c: usize, hw: usize) -> Vec<T> {
+    let n = T::from_usize(hw);
+    (0..c)
+        .map(|ci| {
+            let mut s = T::zero();
+            for &v in &x[ci * hw..(ci + 1) * hw] {
+                s += v;
+            }
+            s / n
+        })
+        .collect()
+}
+
+/// A linear layer `y = W x + b` (`W` is `out x in`, row-major), computed
+/// with explicit sequential loops (no threaded mat-vec, SPEC 0).
+#[derive(Debug, Clone)]
+pub struct Linear<T> {
+    /// Input features.
+    pub fin: usize,
+    /// Output features.
+    pub fout: usize,
+    /// Weights `fout x fin`.
+    pub w: Vec<T>,
+    /// Bias `fout`.
+    pub b: Vec<T>,
+}
+
+impl<T: Real> Linear<T> {
+    /// From f32 checkpoint tensors.
+    pub fn new(fin: usize, fout: usize, w: &[f32], b: &[f32]) -> Self {
+        Linear {
+            fin,
+            fout,
+            w: w.iter().map(|&v| T::from_f32(v)).collect(),
+            b: b.iter().map(|&v| T::from_f32(v)).collect(),
+        }
+    }
+    /// `y = W x + b`, sums in index order.
+    pub fn forward(&self, x: &[T]) -> Vec<T> {
+        (0..self.fout)
+            .map(|o| {
+                let row = &self.w[o * self.fin..(o + 1) * self.fin];
+                let mut s = T::zero();
+                for (&a, &b) in row.iter().zip(x) {
+                    s += a * b;
+                }
+                s + self.b[o]
+            })
+            .collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    #[test]
+    fn gemm_matches_naive_many_shapes() {
+        for &(m, n, k) in &[
+            (4, 768, 294),
+            (4, 192, 36),
+            (16, 192, 4),
+            (4, 4, 4),
+            (16, 12, 64),
+            (64, 4800, 576),
+            (128, 12, 1152),
+            (9, 1, 128),
+            (4, 3, 16),
+        ] {
+            let a: Vec<f32> = (0..m * k).map(|i| ((i * 7 % 13) as f32) - 6.0).collect();
+            let b: Vec<f32> = (0..k * n).map(|i| ((i * 5 % 11) as f32) - 5.0).collect();
+            let mut c = vec![0f32; m * n];
+            eprintln!("{m} {n} {k}");
+            gemm(m, n, k, &a, k, &b, n, &mut c, n);
+            for i in 0..m {
+                for j in 0..n {
+                    let mut s = 0f32;
+                    for p in 0..k {
+                        s += a[i * k + p] * b[p * n + j];
+                    }
+                    assert_eq!(s, c[i * n + j]);
+                }
+            }
+        }
+    }
+}
