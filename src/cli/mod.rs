@@ -2,6 +2,8 @@
 //! file; `run` returns the process exit status (0 ok, 1 a check failed,
 //! 2 bad input).
 
+mod forward;
+
 use clap::{Parser, Subcommand};
 
 /// FocalPose reference implementation: deterministic CPU oracle.
@@ -14,7 +16,10 @@ pub struct Cli {
 
 /// The subcommands.
 #[derive(Debug, Subcommand)]
-pub enum Command {}
+pub enum Command {
+    /// Run the network F on a safetensors input (SPEC 3).
+    Forward(forward::ForwardArgs),
+}
 
 /// Parse the arguments, run, and return the exit status.
 pub fn main() -> i32 {
@@ -26,5 +31,13 @@ pub fn main() -> i32 {
             return code;
         }
     };
-    match cli.command {}
+    match cli.command {
+        Command::Forward(a) => match forward::run(&a) {
+            Ok(()) => 0,
+            Err(e) => {
+                eprintln!("error: {e}");
+                2
+            }
+        },
+    }
 }

@@ -602,14 +602,19 @@ fn read_entry<R: std::io::Read + std::io::Seek>(
         });
     }
     let mut buf = Vec::with_capacity(size as usize);
+    // Read up to one byte past the declared size: reaching the end lets the
+    // zip reader verify the CRC, and more data than declared is an error.
     (&mut f)
-        .take(size)
+        .take(size + 1)
         .read_to_end(&mut buf)
         .map_err(|e| Error::format(origin, format!("zip entry {name}: {e}")))?;
     if buf.len() as u64 != size {
         return Err(Error::format(
             origin,
-            format!("zip entry {name} is truncated"),
+            format!(
+                "zip entry {name} holds {} bytes, declared {size}",
+                buf.len()
+            ),
         ));
     }
     Ok(buf)

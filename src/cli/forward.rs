@@ -1,0 +1,97 @@
+//! `focalpose forward`: run the network F (SPEC 3) on a safetensors input
+//! for scripted checks; writes `outputs`, `features` and, with `--taps`,
+//! `net/layer1` .. `net/layer4` (SPEC 9 names) in the input's precision.
+
+use crate::resnet::weights::{read_safetensors, write_safetensors, AnyTensor};
+use crate::resnet::{FocalPoseNet, ResNetConfig, StateDict};
+use crate::{Error, Real, Result, Tensor};
+use std::path::PathBuf;
+
+/// Arguments of `focalpose forward`.
+#[derive(Debug, clap::Args)]
+pub struct ForwardArgs {
+    /// Weights: safetensors or a `torch.save` checkpoint (.pth.tar).
+    #[arg(long)]
+    pub weights: PathBuf,
+    /// Input safetensors holding one `N x 6 x H x W` tensor (F32 or F64),
+    /// named `input` or the only tensor in the file.
+    #[arg(long)]
+    pub input: PathBuf,
+    /// Output safetensors.
+    #[arg(short = 'o', long)]
+    pub output: PathBuf,
+    /// Layout: resnet50, resnet34 or resnet18.
+    #[arg(long, default_value = "resnet50")]
+    pub arch: String,
+    /// Divide the stem and stage widths by this (reduced-width checkpoints).
+    #[arg(long, default_value_t = 1)]
+    pub width_divisor: usize,
+    /// Also write the layer1..layer4 activations.
+    #[arg(long)]
+    pub taps: bool,
+    /// Compute in f64 even for an F32 input.
+    #[arg(long)]
+    pub f64: bool,
+}
+
+fn config(args: &ForwardArgs) -> Result<ResNetConfig> {
+    let base = match args.arch.as_str() {
+        "resnet50" => ResNetConfig::resnet50(),
+        "resnet34" => ResNetConfig::resnet34(),
+        "resnet18" => ResNetConfig::resnet18(),
+        other => {
+            return Err(Error::invalid(
+                "--arch",
+                format!("{other:?} (expected resnet50, resnet34 or resnet18)"),
+            ))
+        }
+    };
+    Ok(base.scaled(args.width_divisor))
+}
+
+fn run_net<T: Real>(
+    cfg: &ResNetConfig,
+    sd: &StateDict,
+    x: &Tensor<T>,
+    taps: bool,
+    wrap: fn(Tensor<T>) -> AnyTensor,
+) -> Result<Vec<(String, AnyTensor)>> {
+    let net = FocalPoseNet::<T>::from_state_dict(cfg, sd)?;
+    let out = net.forward(x, taps)?;
+    let mut v = vec![
+        ("outputs".to_string(), wrap(out.outputs)),
+        ("features".to_string(), wrap(out.features)),
+    ];
+    for (name, t) in out.taps {
+        v.push((format!("net/{name}"), wrap(t)));
+    }
+    Ok(v)
+}
+
+/// Run the subcommand.
+pub fn run(args: &ForwardArgs) -> Result<()> {
+    let cfg = config(args)?;
+    let sd = StateDict::load(&args.weights)?;
+    let tensors = read_safetensors(&args.input)?;
+    let origin = args.input.display().to_string();
+    let input = if tensors.len() == 1 {
+        tensors.into_iter().next().map(|(_, t)| t)
+    } else {
+        tensors
+            .into_iter()
+            .find(|(n, _)| n == "input")
+            .map(|(_, t)| t)
+    }
+    .ok_or_else(|| Error::Missing {
+        what: format!("tensor `input` in {origin}"),
+    })?;
+    let out = match input {
+        AnyTensor::F32(x) if !args.f64 => run_net(&cfg, &sd, &x, args.taps, AnyTensor::F32)?,
+        AnyTensor::F32(x) => run_net(&cfg, &sd, &x.cast::<f64>(), args.taps, AnyTensor::F64)?,
+        AnyTensor::F64(x) => run_net(&cfg, &sd, &x, args.taps, AnyTensor::F64)?,
+        AnyTensor::I64(_) => {
+            return Err(Error::format(origin, "input tensor must be F32 or F64"));
+        }
+    };
+    write_safetensors(&args.output, &out)
+}
