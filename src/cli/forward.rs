@@ -32,6 +32,10 @@ pub struct ForwardArgs {
     /// Compute in f64 even for an F32 input.
     #[arg(long)]
     pub f64: bool,
+    /// Also time the forward: one warm-up then this many timed runs; prints
+    /// `forward_ms min=.. median=..` to stderr (threads: RAYON_NUM_THREADS).
+    #[arg(long, default_value_t = 0)]
+    pub repeat: usize,
 }
 
 fn config(args: &ForwardArgs) -> Result<ResNetConfig> {
@@ -54,10 +58,27 @@ fn run_net<T: Real>(
     sd: &StateDict,
     x: &Tensor<T>,
     taps: bool,
+    repeat: usize,
     wrap: fn(Tensor<T>) -> AnyTensor,
 ) -> Result<Vec<(String, AnyTensor)>> {
     let net = FocalPoseNet::<T>::from_state_dict(cfg, sd)?;
     let out = net.forward(x, taps)?;
+    if repeat > 0 {
+        let mut ms: Vec<f64> = (0..repeat)
+            .map(|_| {
+                let t0 = std::time::Instant::now();
+                let _ = net.forward(x, false);
+                t0.elapsed().as_secs_f64() * 1e3
+            })
+            .collect();
+        ms.sort_by(|a, b| a.total_cmp(b));
+        eprintln!(
+            "forward_ms min={:.2} median={:.2} threads={}",
+            ms[0],
+            ms[ms.len() / 2],
+            rayon::current_num_threads()
+        );
+    }
     let mut v = vec![
         ("outputs".to_string(), wrap(out.outputs)),
         ("features".to_string(), wrap(out.features)),
@@ -86,9 +107,18 @@ pub fn run(args: &ForwardArgs) -> Result<()> {
         what: format!("tensor `input` in {origin}"),
     })?;
     let out = match input {
-        AnyTensor::F32(x) if !args.f64 => run_net(&cfg, &sd, &x, args.taps, AnyTensor::F32)?,
-        AnyTensor::F32(x) => run_net(&cfg, &sd, &x.cast::<f64>(), args.taps, AnyTensor::F64)?,
-        AnyTensor::F64(x) => run_net(&cfg, &sd, &x, args.taps, AnyTensor::F64)?,
+        AnyTensor::F32(x) if !args.f64 => {
+            run_net(&cfg, &sd, &x, args.taps, args.repeat, AnyTensor::F32)?
+        }
+        AnyTensor::F32(x) => run_net(
+            &cfg,
+            &sd,
+            &x.cast::<f64>(),
+            args.taps,
+            args.repeat,
+            AnyTensor::F64,
+        )?,
+        AnyTensor::F64(x) => run_net(&cfg, &sd, &x, args.taps, args.repeat, AnyTensor::F64)?,
         AnyTensor::I64(_) => {
             return Err(Error::format(origin, "input tensor must be F32 or F64"));
         }

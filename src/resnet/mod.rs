@@ -227,12 +227,49 @@ struct Block<T> {
     downsample: Option<ConvBn<T>>,
 }
 
+/// Per-layer-type timing of one forward (see [`FocalPoseNet::profile`]).
+#[derive(Debug, Clone, Default)]
+pub struct LayerProfile {
+    /// `(kind, multiply-accumulates, seconds)` accumulated per kind, in
+    /// first-seen order. Kinds: `stem7x7`, `maxpool`, `conv1x1`,
+    /// `conv3x3`, `downsample1x1`, `pool+heads`.
+    pub kinds: Vec<(&'static str, u64, f64)>,
+}
+
+impl LayerProfile {
+    fn add(&mut self, kind: &'static str, macs: u64, secs: f64) {
+        match self.kinds.iter_mut().find(|k| k.0 == kind) {
+            Some(k) => {
+                k.1 += macs;
+                k.2 += secs;
+            }
+            None => self.kinds.push((kind, macs, secs)),
+        }
+    }
+}
+
+type Prof<'a> = Option<&'a mut LayerProfile>;
+
+fn timed<R>(prof: &mut Prof<'_>, kind: &'static str, macs: u64, f: impl FnOnce() -> R) -> R {
+    match prof {
+        Some(p) => {
+            let t0 = std::time::Instant::now();
+            let r = f();
+            p.add(kind, macs, t0.elapsed().as_secs_f64());
+            r
+        }
+        None => f(),
+    }
+}
+
 impl<T: Real> Block<T> {
-    fn forward(&self, x: &[T], h: usize, w: usize) -> (Vec<T>, usize, usize) {
+    fn forward(&self, x: &[T], h: usize, w: usize, prof: &mut Prof<'_>) -> (Vec<T>, usize, usize) {
         let identity_owned;
         let identity: &[T] = match &self.downsample {
             Some(d) => {
-                identity_owned = d.forward(x, h, w, None, false).0;
+                identity_owned = timed(prof, "downsample1x1", d.macs(h, w), || {
+                    d.forward(x, h, w, None, false).0
+                });
                 &identity_owned
             }
             None => x,
@@ -245,7 +282,10 @@ impl<T: Real> Block<T> {
                 None => (x, h, w),
             };
             let res = if i + 1 == n { Some(identity) } else { None };
-            cur = Some(c.forward(input, ih, iw, res, true));
+            let kind = if c.k == 1 { "conv1x1" } else { "conv3x3" };
+            cur = Some(timed(prof, kind, c.macs(ih, iw), || {
+                c.forward(input, ih, iw, res, true)
+            }));
         }
         cur.expect("a block has convolutions")
     }
@@ -424,13 +464,37 @@ impl<T: Real> FocalPoseNet<T> {
         w: usize,
         taps: bool,
     ) -> (Vec<T>, Vec<T>, Vec<(Vec<T>, [usize; 3])>) {
-        let (y, sh, sw) = self.stem.forward(x, h, w, None, true);
-        let (mut y, mut h, mut w) = maxpool3s2(&y, self.cfg.stem_width, sh, sw);
+        self.forward_impl(x, h, w, taps, &mut None)
+    }
+
+    /// Time one sample (`C x H x W`, unchecked) per layer type; the
+    /// computed values are the same as [`FocalPoseNet::forward_one`].
+    pub fn profile(&self, x: &[T], h: usize, w: usize) -> LayerProfile {
+        let mut p = LayerProfile::default();
+        self.forward_impl(x, h, w, false, &mut Some(&mut p));
+        p
+    }
+
+    #[allow(clippy::type_complexity)]
+    fn forward_impl(
+        &self,
+        x: &[T],
+        h: usize,
+        w: usize,
+        taps: bool,
+        prof: &mut Prof<'_>,
+    ) -> (Vec<T>, Vec<T>, Vec<(Vec<T>, [usize; 3])>) {
+        let (y, sh, sw) = timed(prof, "stem7x7", self.stem.macs(h, w), || {
+            self.stem.forward(x, h, w, None, true)
+        });
+        let (mut y, mut h, mut w) = timed(prof, "maxpool", 0, || {
+            maxpool3s2(&y, self.cfg.stem_width, sh, sw)
+        });
         let mut tapped = Vec::new();
         let mut c = self.cfg.stem_width;
         for stage in &self.stages {
             for b in stage {
-                let (ny, nh, nw) = b.forward(&y, h, w);
+                let (ny, nh, nw) = b.forward(&y, h, w, prof);
                 c = b.convs.last().expect("convs").cout;
                 (y, h, w) = (ny, nh, nw);
             }
@@ -438,9 +502,12 @@ impl<T: Real> FocalPoseNet<T> {
                 tapped.push((y.clone(), [c, h, w]));
             }
         }
-        let feat = global_avg_pool(&y, c, h * w);
-        let mut out = self.pose_fc.forward(&feat);
-        out.extend(self.focal_fc.forward(&feat));
+        let (feat, out) = timed(prof, "pool+heads", 0, || {
+            let feat = global_avg_pool(&y, c, h * w);
+            let mut out = self.pose_fc.forward(&feat);
+            out.extend(self.focal_fc.forward(&feat));
+            (feat, out)
+        });
         (out, feat, tapped)
     }
 

@@ -1,0 +1,123 @@
+#!/usr/bin/env python3
+"""Baselines for the network F benchmark (issue 4), measured in one run next
+to the Rust forward: torch eager, torch "best" (inductor, channels-last,
+optional: --inductor), onnxruntime, and `focalpose forward --repeat`, all on
+the same shape, batch 1, float32, and the same thread count.
+
+Usage (repository root, after `cargo build --release`):
+  /work/venv/py/bin/python benches/baselines.py --threads 2 --shape 240x320
+  /work/venv/py/bin/python benches/baselines.py --threads 1 --shape 240x320 --inductor
+Prints one line per runtime: min / median ms, GFLOP/s, and the ratio to
+onnxruntime.
+"""
+import argparse
+import os
+import subprocess
+import sys
+import tempfile
+import time
+
+import numpy as np
+import torch
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "golden", "resnet"))
+import gen_golden as G  # noqa: E402
+
+
+def timeit(fn, repeat):
+    fn()
+    ts = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        ts.append((time.perf_counter() - t0) * 1e3)
+    ts.sort()
+    return ts[0], ts[len(ts) // 2]
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--shape", default="240x320")
+    ap.add_argument("--repeat", type=int, default=20)
+    ap.add_argument("--inductor", action="store_true", help="also time torch.compile (slow to compile)")
+    ap.add_argument("--binary", default="target/release/focalpose")
+    a = ap.parse_args()
+    h, w = map(int, a.shape.split("x"))
+    torch.set_num_threads(a.threads)
+    torch.set_num_interop_threads(1)
+    model = G.torchvision_resnet50()
+    sd = G.generated_state_dict(model, G.r50(), 1)
+    model.load_state_dict(sd)
+    model.eval()
+    x = G.gen_input(1, "bench", (1, 6, h, w))
+    # GFLOP from conv shapes (2 x MACs).
+    flops = []
+
+    def hook(m, inp, out):
+        flops.append(2 * out.numel() * m.in_channels * m.kernel_size[0] * m.kernel_size[1])
+
+    hs = [m.register_forward_hook(hook) for m in model.modules() if isinstance(m, torch.nn.Conv2d)]
+    with torch.no_grad():
+        model(x)
+    for hd in hs:
+        hd.remove()
+    gflop = sum(flops) / 1e9
+    res = {}
+    import copy
+    mcl = copy.deepcopy(model).to(memory_format=torch.channels_last)
+    xcl = x.to(memory_format=torch.channels_last)
+    with torch.no_grad():
+        res["torch eager"] = timeit(lambda: model(x), a.repeat)
+        res["torch eager channels-last"] = timeit(lambda: mcl(xcl), a.repeat)
+    if a.inductor:
+        cm = torch.compile(mcl)
+        with torch.no_grad():
+            res["torch inductor channels-last"] = timeit(lambda: cm(xcl), a.repeat)
+    with tempfile.TemporaryDirectory() as d:
+        onnx_path = os.path.join(d, "r50.onnx")
+
+        class Wrap(torch.nn.Module):
+            def __init__(self, m):
+                super().__init__()
+                self.m = m
+
+            def forward(self, x):
+                return self.m(x)[0]
+
+        torch.onnx.export(Wrap(model), (x,), onnx_path, dynamo=False, opset_version=17)
+        import onnxruntime as ort
+
+        so = ort.SessionOptions()
+        so.intra_op_num_threads = a.threads
+        so.inter_op_num_threads = 1
+        so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+        sess = ort.InferenceSession(onnx_path, so, providers=["CPUExecutionProvider"])
+        xn = x.numpy()
+        res["onnxruntime"] = timeit(lambda: sess.run(None, {sess.get_inputs()[0].name: xn}), a.repeat)
+        # Rust: same weights and input through the CLI's timing mode.
+        from safetensors.numpy import save_file
+        wpath = os.path.join(d, "w.safetensors")
+        save_file({k: v.numpy() for k, v in sd.items() if not k.endswith("num_batches_tracked")}, wpath)
+        ipath = os.path.join(d, "x.safetensors")
+        save_file({"input": xn}, ipath)
+        env = dict(os.environ, RAYON_NUM_THREADS=str(a.threads))
+        if os.path.exists(a.binary):
+            p = subprocess.run([a.binary, "forward", "--weights", wpath, "--input", ipath, "-o",
+                                os.path.join(d, "y.safetensors"), "--repeat", str(a.repeat)],
+                               env=env, capture_output=True, text=True)
+            line = [l for l in p.stderr.splitlines() if l.startswith("forward_ms")]
+            if line:
+                kv = dict(t.split("=") for t in line[0].split()[1:])
+                res["focalpose (rust)"] = (float(kv["min"]), float(kv["median"]))
+            else:
+                print("rust forward failed:", p.stderr, file=sys.stderr)
+    ref = res["onnxruntime"][1]
+    print(f"shape 1x6x{h}x{w} float32, {a.threads} threads, {gflop:.2f} GFLOP, torch {torch.__version__}")
+    for k, (mn, md) in res.items():
+        print(f"{k:>30}: min {mn:8.2f} ms  median {md:8.2f} ms  {gflop / md * 1e3:7.1f} GFLOP/s  "
+              f"ratio to onnxruntime {md / ref:5.2f}")
+
+
+if __name__ == "__main__":
+    main()

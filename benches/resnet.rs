@@ -1,0 +1,98 @@
+//! Benchmarks of the network F (issue 4): ResNet-50 forward, batch 1, at
+//! 240x320 (release), 200x300 and 640x640 (paper), f32 at 1 and 2 rayon
+//! threads and f64 at 2 threads; then a per-layer-type GFLOP/s table
+//! (GFLOP = 2 x MACs). Baselines (torch eager, torch inductor,
+//! onnxruntime) on the same shapes and threads: `benches/baselines.py`.
+//!
+//! Run: `cargo bench --bench resnet -- --sample-size 10`.
+
+use criterion::{criterion_group, criterion_main, Criterion};
+use focalpose::resnet::{generate_input, generate_weights, FocalPoseNet, ResNetConfig};
+use focalpose::{Real, Tensor};
+use std::time::Duration;
+
+fn pool(n: usize) -> rayon::ThreadPool {
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(n)
+        .build()
+        .unwrap()
+}
+
+fn print_profile<T: Real>(net: &FocalPoseNet<T>, x: &Tensor<T>, label: &str, threads: usize) {
+    let s = x.shape();
+    let p = pool(threads);
+    // Warm up, then keep the best of 3 per kind.
+    let mut best: Vec<(&'static str, u64, f64)> = Vec::new();
+    for _ in 0..4 {
+        let prof = p.install(|| net.profile(x.data(), s[2], s[3]));
+        if best.is_empty() {
+            best = prof.kinds;
+            for b in best.iter_mut() {
+                b.2 = f64::INFINITY;
+            }
+            continue;
+        }
+        for (b, k) in best.iter_mut().zip(&prof.kinds) {
+            b.2 = b.2.min(k.2);
+        }
+    }
+    let total: f64 = best.iter().map(|b| b.2).sum();
+    let macs: u64 = best.iter().map(|b| b.1).sum();
+    eprintln!(
+        "profile {label} {threads} thr: total {:.1} ms, {:.1} GFLOP, {:.1} GFLOP/s",
+        total * 1e3,
+        2.0 * macs as f64 / 1e9,
+        2.0 * macs as f64 / 1e9 / total
+    );
+    for (kind, m, t) in &best {
+        eprintln!(
+            "  {kind:>14}: {:7.2} ms  {:6.2} GFLOP  {:6.1} GFLOP/s",
+            t * 1e3,
+            2.0 * *m as f64 / 1e9,
+            if *m > 0 {
+                2.0 * *m as f64 / 1e9 / t
+            } else {
+                0.0
+            }
+        );
+    }
+}
+
+fn bench(c: &mut Criterion) {
+    let cfg = ResNetConfig::resnet50();
+    let sd = generate_weights(&cfg, 1);
+    let n32 = FocalPoseNet::<f32>::from_state_dict(&cfg, &sd).unwrap();
+    let n64 = FocalPoseNet::<f64>::from_state_dict(&cfg, &sd).unwrap();
+    let mut g = c.benchmark_group("resnet50_forward");
+    g.sample_size(10)
+        .warm_up_time(Duration::from_secs(1))
+        .measurement_time(Duration::from_secs(3));
+    for (h, w) in [(240usize, 320usize), (200, 300), (640, 640)] {
+        let x = generate_input(1, "bench", &[1, 6, h, w]);
+        for threads in [2usize, 1] {
+            if threads == 1 && h != 240 {
+                continue;
+            }
+            let p = pool(threads);
+            g.bench_function(format!("f32_{h}x{w}_{threads}thr"), |b| {
+                b.iter(|| p.install(|| n32.forward(&x, false).unwrap()))
+            });
+        }
+        if h == 240 {
+            let x64: Tensor<f64> = x.cast();
+            let p = pool(2);
+            g.bench_function(format!("f64_{h}x{w}_2thr"), |b| {
+                b.iter(|| p.install(|| n64.forward(&x64, false).unwrap()))
+            });
+            print_profile(&n64, &x64, "f64 240x320", 2);
+        }
+        print_profile(&n32, &x, &format!("f32 {h}x{w}"), 2);
+        if h == 240 {
+            print_profile(&n32, &x, "f32 240x320", 1);
+        }
+    }
+    g.finish();
+}
+
+criterion_group!(benches, bench);
+criterion_main!(benches);
