@@ -21,6 +21,7 @@ pub mod nprandom;
 pub mod picture;
 pub mod real;
 pub mod render;
+pub mod resnet;
 pub mod tensor;
 pub mod update;
 
