@@ -13,6 +13,7 @@ pub mod dump;
 pub mod error;
 pub mod geometry;
 pub mod picture;
+pub mod preprocess;
 pub mod real;
 pub mod tensor;
 
