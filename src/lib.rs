@@ -9,6 +9,7 @@
 pub mod cli;
 pub mod compare;
 pub mod config;
+pub mod dataset;
 pub mod dump;
 pub mod error;
 pub mod geometry;
