@@ -26,7 +26,7 @@ use crate::{BBox, Error, Intrinsics, Pose, Real, Result};
 
 /// The demo mesh, committed in the repository.
 pub fn demo_mesh_path() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("golden/meshes/demo/demo.obj")
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("golden/meshes/toy_chair/chair.obj")
 }
 
 /// The committed golden dump of the network run.
@@ -68,9 +68,10 @@ pub fn demo_case() -> Result<DemoCase> {
     let config = Config::release(Dataset::Pix3d);
     let mesh = Mesh::load_obj(&demo_mesh_path(), &LoadOptions::default())?;
     let renderer = Arc::new(Renderer::new(Arc::new(mesh))?);
-    // Ground truth: z-up object seen from slightly above, 1.8 m away.
-    let zup = [[0.0, 1.0, 0.0], [0.0, 0.0, -1.0], [-1.0, 0.0, 0.0]];
-    let r = mat_mul(&rot_x(-0.35), &mat_mul(&rot_y(0.6), &zup));
+    // Ground truth: the y-up chair upright, seen from slightly above, 1.8 m
+    // away (object y maps to camera -y, image up).
+    let flip = [[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]];
+    let r = mat_mul(&rot_x(0.4), &mat_mul(&rot_y(0.7), &flip));
     let gt_pose = Pose::new(r, [0.06, -0.04, 1.8]);
     let gt_k = Intrinsics::new(720.0, 720.0, 320.0, 320.0);
     let (h, w) = config.full_image_size();
@@ -97,7 +98,11 @@ pub fn demo_case() -> Result<DemoCase> {
             } else {
                 let checker = ((row / 40) + (col / 40)) % 2 == 0;
                 let g = if checker { 170 } else { 120 } as u8;
-                rgb[3 * i..3 * i + 3].copy_from_slice(&[g, g.saturating_add(10), g.saturating_add(25)]);
+                rgb[3 * i..3 * i + 3].copy_from_slice(&[
+                    g,
+                    g.saturating_add(10),
+                    g.saturating_add(25),
+                ]);
             }
         }
     }
@@ -123,33 +128,61 @@ pub fn demo_case() -> Result<DemoCase> {
 pub fn demo_weights(cfg: &ResNetConfig, seed: u64) -> Result<StateDict> {
     let mut sd = generate_weights(cfg, seed);
     let ident = [1.0f32, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0];
-    sd.map_tensor("pose_fc.weight", |_, x| x * 1e-3)?;
-    sd.map_tensor("pose_fc.bias", |i, x| ident[i] + x * 1e-3)?;
-    sd.map_tensor("focal_length_fc.weight", |_, x| x * 1e-3)?;
-    sd.map_tensor("focal_length_fc.bias", |_, x| x * 1e-3)?;
+    let mut scale = |name: &str, bias: Option<&[f32]>| -> Result<()> {
+        let t = sd.get_mut(name).ok_or_else(|| Error::Missing {
+            what: format!("generated tensor {name}"),
+        })?;
+        for (i, x) in t.data_mut().iter_mut().enumerate() {
+            *x = bias.and_then(|b| b.get(i).copied()).unwrap_or(0.0) + *x * 1e-3;
+        }
+        Ok(())
+    };
+    scale("pose_fc.weight", None)?;
+    scale("pose_fc.bias", Some(&ident))?;
+    scale("focal_length_fc.weight", None)?;
+    scale("focal_length_fc.bias", None)?;
     Ok(sd)
 }
 
 /// Errors of a pose/focal estimate against the ground truth: rotation
 /// angle (rad), relative translation, relative focal.
-pub fn simple_errors<T: Real>(pose: &Pose<T>, k: &Intrinsics<T>, gt: &Pose<f64>, gt_k: &Intrinsics<f64>) -> [f64; 3] {
+pub fn simple_errors<T: Real>(
+    pose: &Pose<T>,
+    k: &Intrinsics<T>,
+    gt: &Pose<f64>,
+    gt_k: &Intrinsics<f64>,
+) -> [f64; 3] {
     let p: Pose<f64> = pose.cast();
     let d = mat_mul(&transpose(&gt.r), &p.r);
     let tr = d[0][0] + d[1][1] + d[2][2];
     let angle = ((tr - 1.0) / 2.0).clamp(-1.0, 1.0).acos();
     let dt = [p.t[0] - gt.t[0], p.t[1] - gt.t[1], p.t[2] - gt.t[2]];
     let n = |v: &[f64; 3]| (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
-    [angle, n(&dt) / n(&gt.t), (k.fx.to_f64() - gt_k.fx).abs() / gt_k.fx]
+    [
+        angle,
+        n(&dt) / n(&gt.t),
+        (k.fx.to_f64() - gt_k.fx).abs() / gt_k.fx,
+    ]
 }
 
 /// Run the network predictor of the demo in f32 at the given dump level.
 pub fn network_run(case: &DemoCase, level: DumpLevel) -> Result<RunResult<f32>> {
     let net_cfg = ResNetConfig::resnet50();
-    let coarse = FocalPoseNet::<f32>::from_state_dict(&net_cfg, &demo_weights(&net_cfg, WEIGHT_SEED_COARSE)?)?;
-    let refiner = FocalPoseNet::<f32>::from_state_dict(&net_cfg, &demo_weights(&net_cfg, WEIGHT_SEED_REFINER)?)?;
+    let coarse = FocalPoseNet::<f32>::from_state_dict(
+        &net_cfg,
+        &demo_weights(&net_cfg, WEIGHT_SEED_COARSE)?,
+    )?;
+    let refiner = FocalPoseNet::<f32>::from_state_dict(
+        &net_cfg,
+        &demo_weights(&net_cfg, WEIGHT_SEED_REFINER)?,
+    )?;
     let mut cfg = case.config.clone();
     cfg.n_refiner = NETWORK_REFINER_ITERATIONS;
-    let mut pipe = Pipeline::<f32>::new(cfg, case.renderer.clone(), (case.picture.height, case.picture.width))?;
+    let mut pipe = Pipeline::<f32>::new(
+        cfg,
+        case.renderer.clone(),
+        (case.picture.height, case.picture.width),
+    )?;
     pipe.dump_level = level;
     let obs = observation::<f32>(case);
     let mut pred = NetworkPredictor {
@@ -160,8 +193,15 @@ pub fn network_run(case: &DemoCase, level: DumpLevel) -> Result<RunResult<f32>> 
 }
 
 /// Run the oracle predictor of the demo.
-pub fn oracle_run<T: Real + crate::dump::IntoDumpData>(case: &DemoCase, level: DumpLevel) -> Result<RunResult<T>> {
-    let mut pipe = Pipeline::<T>::new(case.config.clone(), case.renderer.clone(), (case.picture.height, case.picture.width))?;
+pub fn oracle_run<T: Real + crate::dump::IntoDumpData>(
+    case: &DemoCase,
+    level: DumpLevel,
+) -> Result<RunResult<T>> {
+    let mut pipe = Pipeline::<T>::new(
+        case.config.clone(),
+        case.renderer.clone(),
+        (case.picture.height, case.picture.width),
+    )?;
     pipe.dump_level = level;
     let obs = observation::<T>(case);
     let mut pred = OraclePredictor {
@@ -205,7 +245,12 @@ fn overlay_panel(case: &DemoCase, pose: &Pose<f64>, k: &Intrinsics<f64>) -> Resu
         })
     };
     let boxes = [(case.bbox, crate::overlay::colors::BOX_INPUT)];
-    let gt = crate::overlay::overlay(&case.picture, &render(&case.gt_pose, &case.gt_k)?, 0.6, &boxes)?;
+    let gt = crate::overlay::overlay(
+        &case.picture,
+        &render(&case.gt_pose, &case.gt_k)?,
+        0.6,
+        &boxes,
+    )?;
     let pred = crate::overlay::overlay(&case.picture, &render(pose, k)?, 0.6, &boxes)?;
     crate::overlay::panel(&[case.picture.clone(), gt, pred])
 }
@@ -220,11 +265,20 @@ pub fn run_demo(out_dir: &Path) -> Result<(Value, bool)> {
     std::fs::create_dir_all(out_dir).map_err(|e| Error::io(out_dir, e))?;
     let case = demo_case()?;
     let oracle = oracle_run::<f64>(&case, DumpLevel::Images)?;
-    oracle.dump.write(&out_dir.join("oracle_dump.safetensors"))?;
+    oracle
+        .dump
+        .write(&out_dir.join("oracle_dump.safetensors"))?;
     let oracle_iters: Vec<Value> = oracle
         .iterations
         .iter()
-        .map(|it| errors_json(simple_errors(&it.pose_out, &it.k_out, &case.gt_pose, &case.gt_k)))
+        .map(|it| {
+            errors_json(simple_errors(
+                &it.pose_out,
+                &it.k_out,
+                &case.gt_pose,
+                &case.gt_k,
+            ))
+        })
         .collect();
     overlay_panel(&case, &oracle.pose.cast(), &oracle.k.cast())?
         .save_png(&out_dir.join("overlay_oracle.png"))?;
@@ -259,8 +313,8 @@ pub fn run_demo(out_dir: &Path) -> Result<(Value, bool)> {
             "first_divergence": report.first_failure,
         },
     });
-    let text = serde_json::to_string_pretty(&summary).map_err(|e| Error::format("summary", e.to_string()))?;
+    let text = serde_json::to_string_pretty(&summary)
+        .map_err(|e| Error::format("summary", e.to_string()))?;
     crate::dump::write_atomic(&out_dir.join("summary.json"), text.as_bytes())?;
     Ok((summary, ok))
 }
-

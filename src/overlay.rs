@@ -3,9 +3,7 @@
 //! input | ground truth | prediction. Pictures are for people; nothing here
 //! feeds the oracle's numbers.
 
-use tiny_skia::{
-    Color, IntSize, Mask, Paint, PathBuilder, Pixmap, PixmapPaint, Rect, Stroke, Transform,
-};
+use tiny_skia::{Color, IntSize, Mask, Paint, PathBuilder, PixmapPaint, Rect, Stroke, Transform};
 
 use crate::picture::Picture;
 use crate::render::RenderOutput;
@@ -39,14 +37,27 @@ pub fn overlay(
     let (w, h) = (image.width, image.height);
     let mut base = image.to_pixmap()?;
     let rend = Picture::new(w, h, render.rgb.clone())?.to_pixmap()?;
-    let size = IntSize::from_wh(w as u32, h as u32).ok_or_else(|| Error::invalid("size", "zero"))?;
-    let mask_bytes: Vec<u8> = render.mask.iter().map(|&m| if m { 255 } else { 0 }).collect();
-    let mask = Mask::from_vec(mask_bytes, size).ok_or_else(|| Error::invalid("mask", "bad size"))?;
+    let size =
+        IntSize::from_wh(w as u32, h as u32).ok_or_else(|| Error::invalid("size", "zero"))?;
+    let mask_bytes: Vec<u8> = render
+        .mask
+        .iter()
+        .map(|&m| if m { 255 } else { 0 })
+        .collect();
+    let mask =
+        Mask::from_vec(mask_bytes, size).ok_or_else(|| Error::invalid("mask", "bad size"))?;
     let paint = PixmapPaint {
         opacity: alpha.clamp(0.0, 1.0),
         ..PixmapPaint::default()
     };
-    base.draw_pixmap(0, 0, rend.as_ref(), &paint, Transform::identity(), Some(&mask));
+    base.draw_pixmap(
+        0,
+        0,
+        rend.as_ref(),
+        &paint,
+        Transform::identity(),
+        Some(&mask),
+    );
     // Contour: mask pixels with a 4-neighbour outside the mask.
     let mut out = Picture::from_pixmap(&base);
     let m = &render.mask;

@@ -116,7 +116,11 @@ impl<T: Real> Predictor<T> for NetworkPredictor<T> {
         let out = net.forward(input.net_input, input.taps)?;
         let o = out.outputs.data();
         if o.len() != 10 {
-            return Err(Error::shape("network outputs", "1 x 10", format!("{:?}", out.outputs.shape())));
+            return Err(Error::shape(
+                "network outputs",
+                "1 x 10",
+                format!("{:?}", out.outputs.shape()),
+            ));
         }
         let mut outputs = [T::zero(); 10];
         outputs.copy_from_slice(o);
@@ -140,7 +144,13 @@ impl<T: Real> Predictor<T> for OraclePredictor<T> {
         let vf = (self.target_k.fx / input.k_in.fx).ln();
         let k_out = update_focal(input.k_in, vf)?;
         let (_, k_crop_out) = geo.crop(&k_out, input.pose)?;
-        let v = inverse_update(input.pose, input.k_in, &self.target_pose, &self.target_k, &k_crop_out)?;
+        let v = inverse_update(
+            input.pose,
+            input.k_in,
+            &self.target_pose,
+            &self.target_k,
+            &k_crop_out,
+        )?;
         Ok(Prediction {
             outputs: v.to_array(),
             features: None,
@@ -159,7 +169,11 @@ impl<T: Real> Predictor<T> for ReplayPredictor {
         let p = iter_prefix(input.index);
         let v = self.dump.get_f64(&format!("{p}/outputs"))?;
         if v.len() != 10 {
-            return Err(Error::shape(format!("{p}/outputs"), "10 values", v.len().to_string()));
+            return Err(Error::shape(
+                format!("{p}/outputs"),
+                "10 values",
+                v.len().to_string(),
+            ));
         }
         let mut outputs = [T::zero(); 10];
         for (o, x) in outputs.iter_mut().zip(&v) {
@@ -201,7 +215,13 @@ impl<T: Real> Geometry<T> {
     pub fn crop(&self, k: &Intrinsics<T>, pose: &Pose<T>) -> Result<(CropBox<T>, Intrinsics<T>)> {
         let (h, w) = self.image_size;
         let r = T::from_f64(self.config.crop_aspect_ratio(h, w));
-        let cb = deepim_crop_box(k, pose, &self.crop_points, T::from_f64(self.config.lambda), r)?;
+        let cb = deepim_crop_box(
+            k,
+            pose,
+            &self.crop_points,
+            T::from_f64(self.config.lambda),
+            r,
+        )?;
         let kc = k_crop(k, &cb.crop_box, self.config.net_h, self.config.net_w)?;
         Ok((cb, kc))
     }
@@ -232,6 +252,28 @@ pub struct RunResult<T> {
     /// Final K (the last iteration's `K_out`).
     pub k: Intrinsics<T>,
     pub dump: Dump,
+}
+
+/// The CPU features that select faer's SIMD kernels (and so the float32
+/// network's summation order): dumps from machines with the same string are
+/// expected to be bitwise identical.
+pub fn cpu_features() -> String {
+    #[allow(unused_mut)]
+    let mut s = String::from(std::env::consts::ARCH);
+    #[cfg(target_arch = "x86_64")]
+    {
+        for (name, on) in [
+            ("avx512f", std::arch::is_x86_feature_detected!("avx512f")),
+            ("avx2", std::arch::is_x86_feature_detected!("avx2")),
+            ("fma", std::arch::is_x86_feature_detected!("fma")),
+        ] {
+            if on {
+                s.push(' ');
+                s.push_str(name);
+            }
+        }
+    }
+    s
 }
 
 /// `iterNN` (two digits at least, 1-based).
@@ -268,7 +310,11 @@ impl<T: Real + IntoDumpData> Pipeline<T> {
     /// the release subset (`RandomState(0).choice(N, 2000)`) for the release
     /// profile's crop. Meshes with fewer than 2000 vertices use all of them
     /// (the released code asserts there).
-    pub fn new(config: Config, renderer: Arc<Renderer>, image_size: (usize, usize)) -> Result<Self> {
+    pub fn new(
+        config: Config,
+        renderer: Arc<Renderer>,
+        image_size: (usize, usize),
+    ) -> Result<Self> {
         let verts: Vec<Vec3<T>> = renderer
             .mesh()
             .vertices()
@@ -308,16 +354,24 @@ impl<T: Real + IntoDumpData> Pipeline<T> {
             "config".into(),
             serde_json::to_value(cfg).unwrap_or(Value::Null),
         );
-        d.meta.insert("dtype".into(), Value::String(T::DTYPE.into()));
+        d.meta
+            .insert("dtype".into(), Value::String(T::DTYPE.into()));
     }
 
     /// Run from `theta^0` (SPEC 4.1) for the configured iterations.
-    pub fn run(&self, obs: &Observation<T>, predictor: &mut dyn Predictor<T>) -> Result<RunResult<T>> {
+    pub fn run(
+        &self,
+        obs: &Observation<T>,
+        predictor: &mut dyn Predictor<T>,
+    ) -> Result<RunResult<T>> {
         let (h, w) = obs.size();
         if (h, w) != self.geometry.image_size || obs.image.shape()[0] != 3 {
             return Err(Error::shape(
                 "observed image",
-                format!("3 x {} x {}", self.geometry.image_size.0, self.geometry.image_size.1),
+                format!(
+                    "3 x {} x {}",
+                    self.geometry.image_size.0, self.geometry.image_size.1
+                ),
                 format!("{:?}", obs.image.shape()),
             ));
         }
@@ -396,7 +450,11 @@ impl<T: Real + IntoDumpData> Pipeline<T> {
                 d.push(&format!("{p}/render"), &[3, net_h, net_w], chw);
             }
             if self.dump_level >= DumpLevel::Full {
-                d.push(&format!("{p}/net_input"), &[6, net_h, net_w], net_input.data().to_vec());
+                d.push(
+                    &format!("{p}/net_input"),
+                    &[6, net_h, net_w],
+                    net_input.data().to_vec(),
+                );
             }
             let taps = self.dump_level >= DumpLevel::Full;
             let pred = predictor.predict(

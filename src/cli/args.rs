@@ -9,7 +9,10 @@ pub fn parse_numbers(flag: &str, s: &str, n: usize) -> Result<Vec<f64>> {
     if parts.len() != n {
         return Err(Error::invalid(
             flag,
-            format!("expected {n} comma-separated numbers, got {} in '{s}'", parts.len()),
+            format!(
+                "expected {n} comma-separated numbers, got {} in '{s}'",
+                parts.len()
+            ),
         ));
     }
     parts
@@ -50,7 +53,10 @@ pub fn check_output(flag: &str, path: &std::path::Path, force: bool) -> Result<(
     if !force && path.exists() {
         return Err(Error::invalid(
             flag,
-            format!("{} already exists (use --force to overwrite)", path.display()),
+            format!(
+                "{} already exists (use --force to overwrite)",
+                path.display()
+            ),
         ));
     }
     Ok(())
@@ -61,8 +67,14 @@ mod tests {
     use super::*;
     #[test]
     fn numbers_and_sizes() {
-        assert_eq!(parse_numbers("--K", "1, 2,3.5,-4", 4).unwrap(), vec![1.0, 2.0, 3.5, -4.0]);
-        assert!(parse_numbers("--K", "1,2,3", 4).unwrap_err().to_string().contains("--K"));
+        assert_eq!(
+            parse_numbers("--K", "1, 2,3.5,-4", 4).unwrap(),
+            vec![1.0, 2.0, 3.5, -4.0]
+        );
+        assert!(parse_numbers("--K", "1,2,3", 4)
+            .unwrap_err()
+            .to_string()
+            .contains("--K"));
         assert!(parse_numbers("--K", "1,nan,3,4", 4).is_err());
         assert!(parse_numbers("--K", "1,inf,3,4", 4).is_err());
         assert!(parse_numbers("--K", "1,x,3,4", 4).is_err());

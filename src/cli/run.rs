@@ -9,11 +9,11 @@ use super::args::{check_output, parse_numbers};
 use crate::config::{Config, Dataset, Profile};
 use crate::dump::{Dump, IntoDumpData};
 use crate::mesh::{LoadOptions, Mesh};
+use crate::picture::Picture;
 use crate::pipeline::{
     DumpLevel, NetworkPredictor, Observation, OraclePredictor, Pipeline, Predictor,
     ReplayPredictor, RunResult, StageKind,
 };
-use crate::picture::Picture;
 use crate::render::Renderer;
 use crate::resnet::{FocalPoseNet, ResNetConfig, StateDict};
 use crate::{BBox, Error, Intrinsics, Pose, Real, Result};
@@ -162,11 +162,17 @@ pub fn parse_k(flag: &str, s: &str) -> Result<Intrinsics<f64>> {
 pub fn result_json<T: Real>(r: &RunResult<T>) -> Value {
     let pose = |p: &Pose<T>| -> Value {
         let m = p.to_matrix4();
-        json!(m.iter().map(|row| row.iter().map(|x| x.to_f64()).collect::<Vec<_>>()).collect::<Vec<_>>())
+        json!(m
+            .iter()
+            .map(|row| row.iter().map(|x| x.to_f64()).collect::<Vec<_>>())
+            .collect::<Vec<_>>())
     };
     let k = |k: &Intrinsics<T>| -> Value {
         let m = k.to_matrix();
-        json!(m.iter().map(|row| row.iter().map(|x| x.to_f64()).collect::<Vec<_>>()).collect::<Vec<_>>())
+        json!(m
+            .iter()
+            .map(|row| row.iter().map(|x| x.to_f64()).collect::<Vec<_>>())
+            .collect::<Vec<_>>())
     };
     let iters: Vec<Value> = r
         .iterations
@@ -238,7 +244,11 @@ fn run_typed<T: Real + IntoDumpData>(
     bbox: BBox<f64>,
 ) -> Result<i32> {
     let renderer = load_renderer(&args.mesh)?;
-    let mut pipe = Pipeline::<T>::new(cfg.clone(), renderer.clone(), (picture.height, picture.width))?;
+    let mut pipe = Pipeline::<T>::new(
+        cfg.clone(),
+        renderer.clone(),
+        (picture.height, picture.width),
+    )?;
     pipe.dump_level = args.dump_level.into();
     let obs = Observation {
         image: picture.to_tensor::<T>(),
@@ -256,7 +266,9 @@ fn run_typed<T: Real + IntoDumpData>(
             target_k: target_k.cast(),
         })
     } else if let Some(d) = &args.replay {
-        Box::new(ReplayPredictor { dump: Dump::read(d)? })
+        Box::new(ReplayPredictor {
+            dump: Dump::read(d)?,
+        })
     } else {
         let (Some(c), Some(r)) = (&args.coarse, &args.refiner) else {
             return Err(Error::invalid(
@@ -273,15 +285,24 @@ fn run_typed<T: Real + IntoDumpData>(
     let result = pipe.run(&obs, predictor.as_mut())?;
     if let Some(d) = &args.dump {
         let mut dump = result.dump.clone();
-        dump.meta.insert("image".into(), Value::String(args.image.display().to_string()));
-        dump.meta.insert("mesh".into(), Value::String(args.mesh.display().to_string()));
+        dump.meta.insert(
+            "image".into(),
+            Value::String(args.image.display().to_string()),
+        );
+        dump.meta.insert(
+            "mesh".into(),
+            Value::String(args.mesh.display().to_string()),
+        );
         dump.write(d)?;
     }
     if let Some(o) = &args.overlay {
         write_overlay(o, picture, &renderer, &result, &bbox, cfg.render_offset)?;
     }
     if args.json {
-        println!("{}", serde_json::to_string_pretty(&result_json(&result)).unwrap_or_default());
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&result_json(&result)).unwrap_or_default()
+        );
     } else {
         let m = result.pose.to_matrix4();
         println!("f = {:.6} px", result.k.fx.to_f64());
