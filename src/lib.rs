@@ -9,13 +9,27 @@
 pub mod cli;
 pub mod compare;
 pub mod config;
+pub mod crop;
+pub mod dataset;
+pub mod demo;
 pub mod dump;
 pub mod error;
 pub mod geometry;
+pub mod init;
+pub mod losses;
+pub mod mesh;
+pub mod metrics;
+pub mod nprandom;
+pub mod overlay;
 pub mod picture;
+pub mod pipeline;
+pub mod preprocess;
 pub mod real;
+pub mod render;
 pub mod report;
+pub mod resnet;
 pub mod tensor;
+pub mod update;
 
 pub use config::{Config, Dataset, Profile};
 pub use error::{Error, Result};
