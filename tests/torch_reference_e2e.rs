@@ -176,3 +176,59 @@ fn perturbed_caught_against_a_fresh_rust_run() {
     let r = compare(&committed, &rust, &Tolerances::default());
     assert!(r.passed() && r.only_in_a.is_empty(), "{}", r.to_text());
 }
+
+/// The `demo` case is the embedded demo's network run: its committed
+/// observation PNG is the demo's picture, its box, K, mesh, seeds,
+/// iterations and weights are the demo's, and the case run in the Rust
+/// pipeline is bit for bit the demo's `network_run`. With
+/// `FOCALPOSE_WRITE_GOLDEN=1` the PNG is (re)written instead of checked.
+#[test]
+fn demo_case_is_the_demo() {
+    use focalpose::demo;
+    let case = demo::demo_case().expect("demo case");
+    let png = common::golden("inputs/demo_observation.png");
+    if std::env::var("FOCALPOSE_WRITE_GOLDEN").is_ok() {
+        case.picture.save_png(&png).unwrap();
+        eprintln!("box {:?} K {:?}", case.bbox.to_array(), case.gt_k);
+    }
+    let pic = focalpose::picture::Picture::load(&png).expect("committed demo observation");
+    assert!(
+        pic == case.picture,
+        "demo_observation.png is not the demo's picture"
+    );
+    let c = common::case("demo");
+    let nums = |v: &serde_json::Value| -> Vec<f64> {
+        v.as_array()
+            .unwrap()
+            .iter()
+            .map(|x| x.as_f64().unwrap())
+            .collect()
+    };
+    assert_eq!(nums(&c["box"]), case.bbox.to_array().to_vec());
+    let k = case.gt_k;
+    assert_eq!(nums(&c["K"]), vec![k.fx, k.fy, k.cx, k.cy]);
+    assert_eq!(
+        common::root().join(c["mesh"].as_str().unwrap()),
+        demo::demo_mesh_path()
+    );
+    assert_eq!(c["coarse"].as_u64(), Some(demo::WEIGHT_SEED_COARSE));
+    assert_eq!(c["refiner"].as_u64(), Some(demo::WEIGHT_SEED_REFINER));
+    assert_eq!(
+        c["iterations"].as_u64(),
+        Some(demo::NETWORK_REFINER_ITERATIONS as u64)
+    );
+    assert_eq!(c["profile"], "release");
+    let ours = common::run_case::<f32>(&c, DumpLevel::Geometry);
+    let theirs = demo::network_run(&case, DumpLevel::Geometry).unwrap().dump;
+    let r = compare(&ours, &theirs, &Tolerances::exact());
+    assert!(
+        r.passed() && r.only_in_a.is_empty() && r.only_in_b.is_empty(),
+        "{}",
+        r.to_text()
+    );
+}
+
+#[test]
+fn demo() {
+    check_case("demo");
+}

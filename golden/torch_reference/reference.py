@@ -28,7 +28,7 @@ import torch
 import torchvision
 from torch import nn
 
-from weights import FocalPoseNet, generate_state_dict, load_state_dict, load_weights_file, temper_heads
+from weights import FocalPoseNet, generate_state_dict, load_state_dict, load_weights_file, transform_heads
 
 TORCH_CRATE_VERSION = "torch-reference-1"
 
@@ -68,14 +68,22 @@ def read_dump(path):
 
 # ---------------------------------------------------------------- mesh points
 def load_obj_vertices(path):
-    """Vertex positions of an OBJ in the order ``tobj`` (triangulate,
-    single_index) produces them for one model: a vertex is appended at the
-    first appearance of its (v, vt, vn) index tuple while walking the faces
-    in file order, polygons fanned (a, b, c), (a, c, d), ...
+    """Vertex positions of an OBJ in the order the Rust mesh loader gets
+    them from ``tobj`` (triangulate, single_index): models in file order (a
+    new model starts at ``o``/``g``, or at ``usemtl`` with another material,
+    once the current one has faces); within a model a vertex is appended at
+    the first appearance of its (v, vt, vn) index tuple while walking the
+    faces in file order, polygons fanned (a, b, c), (a, c, d), ...
 
     Positions are rounded to float32 like ``tobj`` stores them (the Rust
     oracle's mesh points are those f32 values, widened exactly to f64)."""
-    pos, out, seen = [], [], {}
+    pos, out = [], []
+    seen, faces, mat = {}, 0, None
+
+    def new_model():
+        nonlocal seen, faces
+        seen, faces = {}, 0
+
     with open(path) as f:
         for line in f:
             p = line.split()
@@ -83,24 +91,30 @@ def load_obj_vertices(path):
                 continue
             if p[0] == "v":
                 pos.append([float(x) for x in p[1:4]])
+            elif p[0] in ("o", "g"):
+                if faces:
+                    new_model()
+            elif p[0] == "usemtl" and len(p) > 1:
+                if p[1] != mat and faces:
+                    new_model()
+                mat = p[1]
             elif p[0] == "f":
                 keys = []
                 for c in p[1:]:
                     parts = c.split("/")
                     idx = []
-                    for j, s in enumerate(parts):
-                        if s == "":
+                    for s_ in parts:
+                        if s_ == "":
                             idx.append(None)
                             continue
-                        k = int(s)
-                        n = len(pos) if j == 0 else None
-                        idx.append(k - 1 if k > 0 or n is None else n + k)
+                        k = int(s_)
+                        idx.append(k - 1 if k > 0 else len(pos) + k)
                     while len(idx) < 3:
                         idx.append(None)
                     keys.append(tuple(idx))
-                tris = [(keys[0], keys[i], keys[i + 1]) for i in range(1, len(keys) - 1)]
-                for t in tris:
-                    for k in t:
+                faces += 1
+                for i in range(1, len(keys) - 1):
+                    for k in (keys[0], keys[i], keys[i + 1]):
                         if k not in seen:
                             seen[k] = len(out)
                             out.append(pos[k[0]])
@@ -345,7 +359,8 @@ def run_reference(case, rust_dump_path, dtype=torch.float32, device="cpu", pertu
     """Run the loop for ``case`` (dict: image, mesh, box, K, coarse, refiner,
     width_divisor) with renders from the Rust dump; returns a :class:`Dump`.
     ``coarse``/``refiner``: a weights file, or an int seed of the generator
-    (heads tempered by :func:`weights.temper_heads`).
+    (heads transformed by :func:`weights.transform_heads` with
+    ``case["weights"]``: ``"tempered"`` (default) or ``"demo"``).
 
     ``perturb``: None, ``"aligned"`` (roi_align aligned=True) or
     ``"no_focal_propagation"`` (refiners crop with the coarse K)."""
@@ -373,7 +388,7 @@ def run_reference(case, rust_dump_path, dtype=torch.float32, device="cpu", pertu
         net = FocalPoseNet(case.get("width_divisor", 1))
         src = case[stage]
         if isinstance(src, int):
-            load_state_dict(net, temper_heads(generate_state_dict(net, src)))
+            load_state_dict(net, transform_heads(generate_state_dict(net, src), case.get("weights", "tempered")))
         else:
             load_weights_file(net, src)
         nets[stage] = net.to(device=device, dtype=dtype).eval()

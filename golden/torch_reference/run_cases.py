@@ -28,7 +28,7 @@ ROOT = os.path.abspath(os.path.join(HERE, "..", ".."))
 sys.path.insert(0, HERE)
 
 from reference import Dump, read_dump, run_reference  # noqa: E402
-from weights import FocalPoseNet, generate_state_dict, save_weights_safetensors, temper_heads  # noqa: E402
+from weights import FocalPoseNet, generate_state_dict, save_weights_safetensors, transform_heads  # noqa: E402
 
 OUT = os.path.join(HERE, "out")
 DUMPS = os.path.join(HERE, "dumps")
@@ -98,12 +98,12 @@ def make_inputs(cases):
 
 
 # ---------------------------------------------------------------- runs
-def weights_path(seed, wd):
+def weights_path(seed, wd, kind="tempered"):
     os.makedirs(OUT, exist_ok=True)
-    p = os.path.join(OUT, f"weights_seed{seed}_wd{wd}_tempered.safetensors")
+    p = os.path.join(OUT, f"weights_seed{seed}_wd{wd}_{kind}.safetensors")
     if not os.path.exists(p):
         net = FocalPoseNet(wd)
-        save_weights_safetensors(temper_heads(generate_state_dict(net, seed)), p)
+        save_weights_safetensors(transform_heads(generate_state_dict(net, seed), kind), p)
     return p
 
 
@@ -113,8 +113,8 @@ def rust_run(binp, c, f64):
            "--box", ",".join(repr(float(x)) for x in c["box"]),
            "--K", ",".join(repr(float(x)) for x in c["K"]),
            "--profile", c["profile"], "--dataset", c["dataset"], "--iterations", str(c["iterations"]),
-           "--coarse", weights_path(c["coarse"], c["width_divisor"]),
-           "--refiner", weights_path(c["refiner"], c["width_divisor"]),
+           "--coarse", weights_path(c["coarse"], c["width_divisor"], c.get("weights", "tempered")),
+           "--refiner", weights_path(c["refiner"], c["width_divisor"], c.get("weights", "tempered")),
            "--arch", "resnet50", "--width-divisor", str(c["width_divisor"]),
            "--dump", out, "--dump-level", "full", "--force"]
     if f64:
@@ -125,7 +125,8 @@ def rust_run(binp, c, f64):
 
 def torch_case(c):
     return dict(image=os.path.join(ROOT, c["image"]), mesh=os.path.join(ROOT, c["mesh"]), box=c["box"], K=c["K"],
-                coarse=c["coarse"], refiner=c["refiner"], width_divisor=c["width_divisor"])
+                coarse=c["coarse"], refiner=c["refiner"], width_divisor=c["width_divisor"],
+                weights=c.get("weights", "tempered"))
 
 
 def keep_committed(c):
@@ -197,7 +198,7 @@ def hook_check(c, rust_path):
     models = {}
     for s in ("coarse", "refiner"):
         net = FocalPoseNet(c["width_divisor"])
-        R.load_state_dict(net, temper_heads(generate_state_dict(net, c[s])))
+        R.load_state_dict(net, transform_heads(generate_state_dict(net, c[s]), c.get("weights", "tempered")))
         models[s] = R.TorchPosePredictor(net.eval(), renderer, pts, (cfg["net_h"], cfg["net_w"]), r, cfg["lambda"])
     TCO, K = R.init_theta(cfg, c["box"], c["K"], (h, w), verts, torch.float32, "cpu")
     hk = DumpHook(models["coarse"], profile=cfg["profile"], config=cfg)

@@ -203,3 +203,26 @@ def temper_heads(sd):
     sd["pose_fc.bias"] = np.array([1, 0, 0, 0, 1, 0, 0, 0, 1], dtype=np.float32)
     sd["focal_length_fc.bias"] = np.zeros(1, dtype=np.float32)
     return sd
+
+
+def demo_heads(sd):
+    """The demo's transform (``src/demo.rs`` ``demo_weights``), in float32:
+    head weights times 1e-3, ``pose_fc.bias = identity + 1e-3 * bias``,
+    ``focal_length_fc.bias *= 1e-3``."""
+    sd = dict(sd)
+    k = np.float32(1e-3)
+    ident = np.array([1, 0, 0, 0, 1, 0, 0, 0, 1], dtype=np.float32)
+    sd["pose_fc.weight"] = (sd["pose_fc.weight"] * k).astype(np.float32)
+    sd["pose_fc.bias"] = (ident + (sd["pose_fc.bias"] * k).astype(np.float32)).astype(np.float32)
+    sd["focal_length_fc.weight"] = (sd["focal_length_fc.weight"] * k).astype(np.float32)
+    sd["focal_length_fc.bias"] = (sd["focal_length_fc.bias"] * k).astype(np.float32)
+    return sd
+
+
+def transform_heads(sd, kind="tempered"):
+    """``"tempered"`` (:func:`temper_heads`) or ``"demo"`` (:func:`demo_heads`)."""
+    if kind == "demo":
+        return demo_heads(sd)
+    if kind == "tempered":
+        return temper_heads(sd)
+    raise ValueError(f"unknown weights transform {kind!r}")

@@ -91,7 +91,8 @@ pub fn tempered_weights(cfg: &ResNetConfig, seed: u64) -> StateDict {
 }
 
 /// Run case `c` in the Rust pipeline with scalar `T` (what `focalpose run
-/// --dump-level LEVEL` writes, without the CLI's extra metadata).
+/// --dump-level LEVEL` writes, without the CLI's extra metadata). Weights:
+/// `tempered_weights`, or the demo's `demo_weights` for `"weights": "demo"`.
 pub fn run_case<T: Real + IntoDumpData>(c: &Value, level: DumpLevel) -> Dump {
     let profile = match c["profile"].as_str().unwrap() {
         "paper" => Profile::Paper,
@@ -122,11 +123,14 @@ pub fn run_case<T: Real + IntoDumpData>(c: &Value, level: DumpLevel) -> Dump {
     };
     let wd = c["width_divisor"].as_u64().unwrap() as usize;
     let net_cfg = ResNetConfig::resnet50().scaled(wd);
+    let demo = c["weights"].as_str() == Some("demo");
     let net = |seed: u64| {
-        Arc::new(
-            FocalPoseNet::<T>::from_state_dict(&net_cfg, &tempered_weights(&net_cfg, seed))
-                .expect("network"),
-        )
+        let sd = if demo {
+            focalpose::demo::demo_weights(&net_cfg, seed).expect("demo weights")
+        } else {
+            tempered_weights(&net_cfg, seed)
+        };
+        Arc::new(FocalPoseNet::<T>::from_state_dict(&net_cfg, &sd).expect("network"))
     };
     let mut pred = NetworkPredictor {
         coarse: net(c["coarse"].as_u64().unwrap()),
