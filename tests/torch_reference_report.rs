@@ -9,6 +9,8 @@
 //!   `alt` text) and needs no network (no `http` reference);
 //! - writing twice gives identical bytes (any thread count);
 //! - a DIR that is a file is a typed I/O error naming it;
+//! - `focalpose compare A B --report DIR` exits 1 over tolerance and writes
+//!   the page; a DIR that is a file exits 2 naming it;
 //! - the hook dump (hook.py wrapped around the torch reference's
 //!   PosePredictor-like model) equals the reference's own dump bitwise.
 
@@ -197,4 +199,46 @@ fn hook_dump_equals_the_reference_dump() {
     for t in &rep.tensors {
         assert_eq!(t.max_ulp, 0, "{}", t.name);
     }
+}
+
+#[test]
+fn cli_compare_report() {
+    let bin = env!("CARGO_BIN_EXE_focalpose");
+    let a = common::golden("dumps/perturbed_aligned_paper_cars_toycar_f32.safetensors");
+    let b = common::golden("dumps/rust_paper_cars_toycar_f32.safetensors");
+    let dir = tmpdir("cli");
+    let out = std::process::Command::new(bin)
+        .args(["compare"])
+        .arg(&a)
+        .arg(&b)
+        .arg("--report")
+        .arg(&dir)
+        .output()
+        .unwrap();
+    // over tolerance: exit 1, and the page is written
+    assert_eq!(
+        out.status.code(),
+        Some(1),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(stdout.contains("first divergence: iter01/crop"), "{stdout}");
+    let html = std::fs::read_to_string(dir.join("index.html")).unwrap();
+    assert!(html.contains("<tr id=\"row-first\" class=\"first\">"));
+    assert!(dir.join("img/iter01_crop_diff.png").exists());
+    // a report folder that is a file: exit 2 naming it
+    let f = dir.join("index.html");
+    let out = std::process::Command::new(bin)
+        .args(["compare"])
+        .arg(&a)
+        .arg(&b)
+        .arg("--report")
+        .arg(&f)
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("index.html"), "{err}");
+    let _ = std::fs::remove_dir_all(&dir);
 }
