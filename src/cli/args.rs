@@ -30,24 +30,6 @@ pub fn parse_numbers(flag: &str, s: &str, n: usize) -> Result<Vec<f64>> {
         .collect()
 }
 
-/// Parse `HxW` (height first) into positive sizes.
-pub fn parse_size(flag: &str, s: &str) -> Result<(usize, usize)> {
-    let (h, w) = s
-        .split_once(['x', 'X'])
-        .ok_or_else(|| Error::invalid(flag, format!("expected HxW, got '{s}'")))?;
-    let p = |v: &str| -> Result<usize> {
-        let n: usize = v
-            .trim()
-            .parse()
-            .map_err(|_| Error::invalid(flag, format!("'{v}' is not a positive integer")))?;
-        if n == 0 || n > 16384 {
-            return Err(Error::invalid(flag, format!("size {n} outside 1..=16384")));
-        }
-        Ok(n)
-    };
-    Ok((p(h)?, p(w)?))
-}
-
 /// Refuse to overwrite an existing output unless `force`.
 pub fn check_output(flag: &str, path: &std::path::Path, force: bool) -> Result<()> {
     if !force && path.exists() {
@@ -66,7 +48,7 @@ pub fn check_output(flag: &str, path: &std::path::Path, force: bool) -> Result<(
 mod tests {
     use super::*;
     #[test]
-    fn numbers_and_sizes() {
+    fn numbers() {
         assert_eq!(
             parse_numbers("--K", "1, 2,3.5,-4", 4).unwrap(),
             vec![1.0, 2.0, 3.5, -4.0]
@@ -78,9 +60,5 @@ mod tests {
         assert!(parse_numbers("--K", "1,nan,3,4", 4).is_err());
         assert!(parse_numbers("--K", "1,inf,3,4", 4).is_err());
         assert!(parse_numbers("--K", "1,x,3,4", 4).is_err());
-        assert_eq!(parse_size("--size", "240x320").unwrap(), (240, 320));
-        assert!(parse_size("--size", "0x320").is_err());
-        assert!(parse_size("--size", "240").is_err());
-        assert!(parse_size("--size", "99999999999999999999x2").is_err());
     }
 }

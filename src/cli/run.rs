@@ -70,11 +70,11 @@ pub struct RunArgs {
     #[arg(long)]
     pub mesh: PathBuf,
     /// Detection box in image pixels: x1,y1,x2,y2.
-    #[arg(long = "box", value_name = "X1,Y1,X2,Y2")]
+    #[arg(long = "box", value_name = "X1,Y1,X2,Y2", allow_hyphen_values = true)]
     pub bbox: String,
     /// Given intrinsics fx,fy,cx,cy (release: its principal point is used);
     /// default: the image centre.
-    #[arg(long = "K", value_name = "FX,FY,CX,CY")]
+    #[arg(long = "K", value_name = "FX,FY,CX,CY", allow_hyphen_values = true)]
     pub k: Option<String>,
     /// Profile (SPEC 1).
     #[arg(long, value_enum, default_value = "paper")]
@@ -98,10 +98,14 @@ pub struct RunArgs {
     #[arg(long, default_value_t = 1)]
     pub width_divisor: usize,
     /// Use the oracle predictor towards this TCO (12 numbers: R row-major, t).
-    #[arg(long, value_name = "R00,..,R22,TX,TY,TZ")]
+    #[arg(long, value_name = "R00,..,R22,TX,TY,TZ", allow_hyphen_values = true)]
     pub oracle_pose: Option<String>,
     /// The oracle's target intrinsics fx,fy,cx,cy.
-    #[arg(long = "oracle-K", value_name = "FX,FY,CX,CY")]
+    #[arg(
+        long = "oracle-K",
+        value_name = "FX,FY,CX,CY",
+        allow_hyphen_values = true
+    )]
     pub oracle_k: Option<String>,
     /// Replay the network outputs recorded in this dump.
     #[arg(long)]
