@@ -36,6 +36,7 @@ fn par() -> faer::Par {
     }
 }
 
+#[allow(clippy::too_many_arguments)]
 fn gemm_impl<T: faer::traits::ComplexField + Copy>(
     m: usize,
     n: usize,
@@ -58,10 +59,10 @@ fn gemm_impl<T: faer::traits::ComplexField + Copy>(
     } else {
         par()
     };
-    faer::linalg::matmul::matmul(ct, faer::Accum::Replace, bt, at, T::one_impl(), par);
+    faer::linalg::matmul::matmul(ct, faer::Accum::Add, bt, at, T::one_impl(), par);
 }
 
-/// `c = a * b` with row-major operands: `a` is `m x k` (row stride `lda`),
+/// `c += a * b` with row-major operands: `a` is `m x k` (row stride `lda`),
 /// `b` is `k x n` (row stride `ldb`), `c` is `m x n` (row stride `ldc`).
 /// Dispatches to faer for `f32`/`f64` (the only `Real` types).
 #[allow(clippy::too_many_arguments)]
@@ -190,7 +191,11 @@ impl<T: Real> ConvBn<T> {
         let (ho, wo) = self.out_size(h, w);
         let hw = ho * wo;
         let kk = self.cin * self.k * self.k;
+        // The output starts as the bias; the GEMM accumulates into it.
         let mut out = vec![T::zero(); self.cout * hw];
+        out.par_chunks_mut(hw)
+            .zip(self.b.par_iter())
+            .for_each(|(row, &b)| row.fill(b));
         if self.k == 1 && self.stride == 1 && self.pad == 0 {
             gemm(self.cout, hw, kk, &self.w, kk, x, h * w, &mut out, hw);
         } else if self.k == 1 && self.pad == 0 {
@@ -227,7 +232,9 @@ impl<T: Real> ConvBn<T> {
                 r0 = r1;
             }
         }
-        epilogue(&mut out, hw, &self.b, residual, relu);
+        if residual.is_some() || relu {
+            epilogue(&mut out, hw, residual, relu);
+        }
         (out, ho, wo)
     }
 
@@ -236,10 +243,21 @@ impl<T: Real> ConvBn<T> {
     fn im2col(&self, x: &[T], h: usize, w: usize, wo: usize, r0: usize, r1: usize, cols: &mut [T]) {
         let n = (r1 - r0) * wo;
         let (k, s, p) = (self.k, self.stride, self.pad);
+        // Valid output columns for kernel column kx: 0 <= ox*s + kx - p < w.
+        let col_range = |kx: usize| -> (usize, usize) {
+            let lo = if p > kx { (p - kx).div_ceil(s) } else { 0 };
+            let hi = if w + p > kx {
+                ((w - 1 + p - kx) / s + 1).min(wo)
+            } else {
+                0
+            };
+            (lo.min(wo), hi.max(lo.min(wo)))
+        };
         cols.par_chunks_mut(n).enumerate().for_each(|(r, dst)| {
             let ci = r / (k * k);
             let ky = (r / k) % k;
             let kx = r % k;
+            let (lo, hi) = col_range(kx);
             let src = &x[ci * h * w..(ci + 1) * h * w];
             for oy in r0..r1 {
                 let row = &mut dst[(oy - r0) * wo..(oy - r0 + 1) * wo];
@@ -249,40 +267,38 @@ impl<T: Real> ConvBn<T> {
                     continue;
                 }
                 let srow = &src[iy as usize * w..(iy as usize + 1) * w];
-                for (ox, d) in row.iter_mut().enumerate() {
-                    let ix = (ox * s + kx) as isize - p as isize;
-                    *d = if ix < 0 || ix >= w as isize {
-                        T::zero()
+                row[..lo].fill(T::zero());
+                row[hi..].fill(T::zero());
+                if hi > lo {
+                    let x0 = lo * s + kx - p;
+                    if s == 1 {
+                        row[lo..hi].copy_from_slice(&srow[x0..x0 + (hi - lo)]);
                     } else {
-                        srow[ix as usize]
-                    };
+                        for (d, &v) in row[lo..hi].iter_mut().zip(srow[x0..].iter().step_by(s)) {
+                            *d = v;
+                        }
+                    }
                 }
             }
         });
     }
 }
 
-/// `out[c, :] = relu?(out[c, :] + b[c] (+ residual[c, :]))`, parallel over
+/// `out[c, :] = relu?(out[c, :] (+ residual[c, :]))`, parallel over
 /// channels.
-fn epilogue<T: Real>(out: &mut [T], hw: usize, b: &[T], residual: Option<&[T]>, relu: bool) {
+fn epilogue<T: Real>(out: &mut [T], hw: usize, residual: Option<&[T]>, relu: bool) {
     out.par_chunks_mut(hw).enumerate().for_each(|(c, row)| {
-        let bc = b[c];
-        match residual {
-            Some(res) => {
-                let r = &res[c * hw..(c + 1) * hw];
-                for (v, &rv) in row.iter_mut().zip(r) {
-                    *v = (*v + bc) + rv;
-                }
-            }
-            None => {
-                for v in row.iter_mut() {
-                    *v += bc;
-                }
+        if let Some(res) = residual {
+            let r = &res[c * hw..(c + 1) * hw];
+            for (v, &rv) in row.iter_mut().zip(r) {
+                *v += rv;
             }
         }
         if relu {
             for v in row.iter_mut() {
-                if !(*v > T::zero()) {
+                // NaN propagates (as in torch.relu); validated inputs never
+                // produce one, and the outputs are checked finite.
+                if *v < T::zero() {
                     *v = T::zero();
                 }
             }
@@ -407,5 +423,69 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn conv_matches_naive_for_kernels_strides_paddings() {
+        for &(cin, cout, k, st, pd, h, w) in &[
+            (3, 5, 7, 2, 3, 13, 10),
+            (4, 3, 3, 1, 1, 7, 9),
+            (4, 3, 3, 2, 1, 8, 5),
+            (2, 2, 1, 2, 0, 7, 6),
+            (2, 3, 1, 1, 0, 4, 4),
+            (1, 1, 5, 3, 2, 2, 11),
+        ] {
+            let wts: Vec<f32> = (0..cout * cin * k * k)
+                .map(|i| ((i * 37 % 17) as f32) / 8.0 - 1.0)
+                .collect();
+            let ones = vec![1.0f32; cout];
+            let zeros = vec![0.0f32; cout];
+            // var = 1 - eps makes the BN scale exactly 1 in f64 up to rounding.
+            let conv =
+                ConvBn::<f64>::fold(cin, cout, k, st, pd, &wts, &ones, &zeros, &zeros, &ones);
+            let x: Vec<f64> = (0..cin * h * w)
+                .map(|i| ((i * 13 % 7) as f64) - 3.0)
+                .collect();
+            let (y, ho, wo) = conv.forward(&x, h, w, None, false);
+            let g = 1.0 / (1.0f64 + BN_EPS).sqrt();
+            for co in 0..cout {
+                for oy in 0..ho {
+                    for ox in 0..wo {
+                        let mut acc = 0.0f64;
+                        for ci in 0..cin {
+                            for ky in 0..k {
+                                for kx in 0..k {
+                                    let iy = (oy * st + ky) as isize - pd as isize;
+                                    let ix = (ox * st + kx) as isize - pd as isize;
+                                    if iy >= 0 && ix >= 0 && (iy as usize) < h && (ix as usize) < w
+                                    {
+                                        acc += wts[((co * cin + ci) * k + ky) * k + kx] as f64
+                                            * g
+                                            * x[(ci * h + iy as usize) * w + ix as usize];
+                                    }
+                                }
+                            }
+                        }
+                        let got = y[(co * ho + oy) * wo + ox];
+                        assert!(
+                            (got - acc).abs() < 1e-12,
+                            "k{k} s{st} p{pd}: {got} vs {acc}"
+                        );
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn maxpool_padding_never_wins() {
+        // All-negative input: a zero pad would win if it were compared.
+        let x: Vec<f32> = (0..2 * 5 * 4).map(|i| -1.0 - i as f32).collect();
+        let (y, ho, wo) = maxpool3s2(&x, 2, 5, 4);
+        assert_eq!((ho, wo), (3, 2));
+        assert!(y.iter().all(|&v| v < 0.0));
+        assert_eq!(y[0], -1.0);
+        // Channel 0, output (2, 1): window rows 3..5, cols 1..4; max at (3, 1).
+        assert_eq!(y[5], -(1.0 + 13.0));
     }
 }

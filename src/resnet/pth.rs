@@ -205,7 +205,7 @@ impl<'a> Machine<'a> {
         Ok(())
     }
     fn set_items(&mut self, pairs: Vec<Value>) -> Result<()> {
-        if pairs.len() % 2 != 0 {
+        if !pairs.len().is_multiple_of(2) {
             return Err(self.err("SETITEMS with an odd number of items"));
         }
         let top = self.stack.last_mut();
@@ -777,12 +777,8 @@ mod tests {
     #[test]
     fn bounds_nesting_depth() {
         let mut p = b"\x80\x02".to_vec();
-        for _ in 0..100 {
-            p.push(b']');
-        }
-        for _ in 0..99 {
-            p.push(b'a');
-        }
+        p.extend(std::iter::repeat_n(b']', 100));
+        p.extend(std::iter::repeat_n(b'a', 99));
         p.push(b'.');
         let e = parse_pickle(&p, "t").unwrap_err();
         assert!(
