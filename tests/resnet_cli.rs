@@ -88,6 +88,19 @@ fn forward_cli_matches_golden() {
         .status()
         .unwrap();
     assert_eq!(st.code(), Some(2));
+    // Input of another spatial size than required: exit status 2.
+    let st = Command::new(env!("CARGO_BIN_EXE_focalpose"))
+        .arg("forward")
+        .arg("--weights")
+        .arg(root().join("golden/resnet/r50_div16.pth.tar"))
+        .arg("--input")
+        .arg(&inp)
+        .arg("-o")
+        .arg(dir.join("never.safetensors"))
+        .args(["--width-divisor", "16", "--size", "240x320"])
+        .status()
+        .unwrap();
+    assert_eq!(st.code(), Some(2));
     // Weights for another width: exit status 2.
     let st = Command::new(env!("CARGO_BIN_EXE_focalpose"))
         .arg("forward")

@@ -32,6 +32,10 @@ pub struct ForwardArgs {
     /// Compute in f64 even for an F32 input.
     #[arg(long)]
     pub f64: bool,
+    /// Require this input size `HxW` (e.g. `240x320`); a different size is
+    /// a shape error.
+    #[arg(long)]
+    pub size: Option<String>,
     /// Also time the forward: one warm-up then this many timed runs; prints
     /// `forward_ms min=.. median=..` to stderr (threads: RAYON_NUM_THREADS).
     #[arg(long, default_value_t = 0)]
@@ -106,6 +110,20 @@ pub fn run(args: &ForwardArgs) -> Result<()> {
     .ok_or_else(|| Error::Missing {
         what: format!("tensor `input` in {origin}"),
     })?;
+    if let Some(sz) = &args.size {
+        let parsed = sz
+            .split_once('x')
+            .and_then(|(h, w)| Some((h.parse::<usize>().ok()?, w.parse::<usize>().ok()?)))
+            .ok_or_else(|| Error::invalid("--size", format!("{sz:?} (expected HxW)")))?;
+        let s = input.shape();
+        if s.len() != 4 || (s[2], s[3]) != parsed {
+            return Err(Error::shape(
+                format!("input of {origin}"),
+                format!("N x C x {} x {}", parsed.0, parsed.1),
+                format!("{s:?}"),
+            ));
+        }
+    }
     let out = match input {
         AnyTensor::F32(x) if !args.f64 => {
             run_net(&cfg, &sd, &x, args.taps, args.repeat, AnyTensor::F32)?
