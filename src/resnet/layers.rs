@@ -7,7 +7,7 @@
 //! A convolution is the GEMM `out[Cout, Ho*Wo] = W[Cout, Cin*k*k] *
 //! cols[Cin*k*k, Ho*Wo]` on faer: a 1x1 stride-1 conv uses the input itself
 //! as `cols` (no copy), a 1x1 stride-2 conv a subsampled copy, other convs
-//! an im2col built in chunks of output rows (at most [`IM2COL_LIMIT`]
+//! an im2col built in chunks of output rows (about [`IM2COL_LIMIT`]
 //! elements at once, so memory stays bounded for large inputs).
 //!
 //! Determinism (SPEC 0): faer's GEMM splits work over output blocks only,
@@ -20,8 +20,12 @@ use crate::Real;
 use rayon::prelude::*;
 use std::any::TypeId;
 
-/// Maximum number of elements of one im2col chunk.
-pub const IM2COL_LIMIT: usize = 1 << 22;
+/// Target number of elements of one im2col chunk (about 1 MiB in f32).
+pub const IM2COL_LIMIT: usize = 1 << 18;
+
+/// Minimum number of output columns (pixels) per im2col chunk; a chunk
+/// holds at most `max(IM2COL_LIMIT, kk * (IM2COL_MIN_COLS + wo))` elements.
+pub const IM2COL_MIN_COLS: usize = 512;
 
 /// BatchNorm epsilon (PyTorch default).
 pub const BN_EPS: f64 = 1e-5;
@@ -211,7 +215,11 @@ impl<T: Real> ConvBn<T> {
             });
             gemm(self.cout, hw, kk, &self.w, kk, &sub, hw, &mut out, hw);
         } else {
-            let rows_per_chunk = (IM2COL_LIMIT / (kk * wo)).clamp(1, ho);
+            // Chunks of about IM2COL_LIMIT elements (cache-sized), but at
+            // least IM2COL_MIN_COLS output columns so each GEMM stays large.
+            let rows_per_chunk = (IM2COL_LIMIT / (kk * wo))
+                .max(IM2COL_MIN_COLS.div_ceil(wo))
+                .clamp(1, ho);
             let mut cols = vec![T::zero(); kk * rows_per_chunk * wo];
             let mut r0 = 0;
             while r0 < ho {
