@@ -24,15 +24,38 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."
 import gen_golden as G  # noqa: E402
 
 
-def timeit(fn, repeat):
+CPU = {}
+
+
+def timeit(fn, repeat, name=None):
+    """(min, median) wall ms; also records process CPU ms per run (all
+    threads; on a shared, loaded machine the 1-thread CPU time is the
+    fairest comparison)."""
     fn()
     ts = []
+    c0 = time.process_time()
     for _ in range(repeat):
         t0 = time.perf_counter()
         fn()
         ts.append((time.perf_counter() - t0) * 1e3)
+    if name:
+        CPU[name] = (time.process_time() - c0) * 1e3 / repeat
     ts.sort()
     return ts[0], ts[len(ts) // 2]
+
+
+def rust_cpu_ms(cmd, env, repeat):
+    """CPU ms per forward of the Rust CLI: (user+sys of a run with --repeat N
+    minus a run with --repeat 0) / N."""
+    import resource
+
+    def run(n):
+        before = resource.getrusage(resource.RUSAGE_CHILDREN)
+        subprocess.run(cmd + ["--repeat", str(n)], env=env, capture_output=True, check=True)
+        after = resource.getrusage(resource.RUSAGE_CHILDREN)
+        return (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+
+    return (run(repeat) - run(0)) * 1e3 / repeat
 
 
 def main():
@@ -68,12 +91,12 @@ def main():
     mcl = copy.deepcopy(model).to(memory_format=torch.channels_last)
     xcl = x.to(memory_format=torch.channels_last)
     with torch.no_grad():
-        res["torch eager"] = timeit(lambda: model(x), a.repeat)
-        res["torch eager channels-last"] = timeit(lambda: mcl(xcl), a.repeat)
+        res["torch eager"] = timeit(lambda: model(x), a.repeat, "torch eager")
+        res["torch eager channels-last"] = timeit(lambda: mcl(xcl), a.repeat, "torch eager channels-last")
     if a.inductor:
         cm = torch.compile(mcl)
         with torch.no_grad():
-            res["torch inductor channels-last"] = timeit(lambda: cm(xcl), a.repeat)
+            res["torch inductor channels-last"] = timeit(lambda: cm(xcl), a.repeat, "torch inductor channels-last")
     with tempfile.TemporaryDirectory() as d:
         onnx_path = os.path.join(d, "r50.onnx")
 
@@ -94,7 +117,8 @@ def main():
         so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
         sess = ort.InferenceSession(onnx_path, so, providers=["CPUExecutionProvider"])
         xn = x.numpy()
-        res["onnxruntime"] = timeit(lambda: sess.run(None, {sess.get_inputs()[0].name: xn}), a.repeat)
+        res["onnxruntime"] = timeit(lambda: sess.run(None, {sess.get_inputs()[0].name: xn}), a.repeat,
+                                     "onnxruntime")
         # Rust: same weights and input through the CLI's timing mode.
         from safetensors.numpy import save_file
         wpath = os.path.join(d, "w.safetensors")
@@ -103,20 +127,24 @@ def main():
         save_file({"input": xn}, ipath)
         env = dict(os.environ, RAYON_NUM_THREADS=str(a.threads))
         if os.path.exists(a.binary):
-            p = subprocess.run([a.binary, "forward", "--weights", wpath, "--input", ipath, "-o",
-                                os.path.join(d, "y.safetensors"), "--repeat", str(a.repeat)],
-                               env=env, capture_output=True, text=True)
+            cmd = [a.binary, "forward", "--weights", wpath, "--input", ipath, "-o",
+                   os.path.join(d, "y.safetensors")]
+            p = subprocess.run(cmd + ["--repeat", str(a.repeat)], env=env, capture_output=True, text=True)
             line = [l for l in p.stderr.splitlines() if l.startswith("forward_ms")]
             if line:
                 kv = dict(t.split("=") for t in line[0].split()[1:])
                 res["focalpose (rust)"] = (float(kv["min"]), float(kv["median"]))
+                CPU["focalpose (rust)"] = rust_cpu_ms(cmd, env, a.repeat)
             else:
                 print("rust forward failed:", p.stderr, file=sys.stderr)
     ref = res["onnxruntime"][1]
+    cref = CPU["onnxruntime"]
+    os.system("uptime")
     print(f"shape 1x6x{h}x{w} float32, {a.threads} threads, {gflop:.2f} GFLOP, torch {torch.__version__}")
     for k, (mn, md) in res.items():
         print(f"{k:>30}: min {mn:8.2f} ms  median {md:8.2f} ms  {gflop / md * 1e3:7.1f} GFLOP/s  "
-              f"ratio to onnxruntime {md / ref:5.2f}")
+              f"ratio to onnxruntime {md / ref:5.2f}   cpu {CPU.get(k, float('nan')):8.2f} ms/run "
+              f"(ratio {CPU.get(k, float('nan')) / cref:5.2f})")
 
 
 if __name__ == "__main__":
