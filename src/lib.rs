@@ -26,6 +26,7 @@ pub mod pipeline;
 pub mod preprocess;
 pub mod real;
 pub mod render;
+pub mod report;
 pub mod resnet;
 pub mod tensor;
 pub mod update;
