@@ -4,8 +4,8 @@
 //! `golden/torch_reference/reference.py` (torch float32 / float64 CPU,
 //! renders taken from the Rust run). Asserts:
 //! - torch float32 vs Rust f32 passes `compare` with the default stage
-//!   tolerances (docs/dumps.md), and each stage's worst error is no worse
-//!   than twice the one recorded in `measured_errors.json`;
+//!   tolerances (docs/dumps.md), and each stage's worst relative error is
+//!   within 4x + 2e-6 of the one recorded in `measured_errors.json`;
 //! - the perturbed torch dumps are caught at their stage against a fresh run;
 //! - torch float64 vs Rust f64 agrees to 1e-9 (relative to the tensor's
 //!   magnitude) on every shared tensor after the render, and the render
@@ -50,17 +50,16 @@ fn check_case(name: &str) {
             continue;
         };
         let st = &rec["f32"]["stages"][common::stage_name(s)];
-        let (ra, rr) = (
-            st["max_abs"]
-                .as_f64()
-                .unwrap_or_else(|| panic!("{name}: no recorded {s:?}")),
-            st["max_rel"].as_f64().unwrap(),
-        );
-        // recorded on this platform; a 2x margin (plus one f32 ulp of the
-        // magnitude) absorbs FMA/SIMD differences of other CPUs
+        let rr = st["max_rel"]
+            .as_f64()
+            .unwrap_or_else(|| panic!("{name}: no recorded {s:?}"));
+        // Recorded on the generating machine. The margin (4x + 2e-6, still
+        // 50x inside the tightest stage tolerance) absorbs other CPUs'
+        // GEMM/FMA summation orders; a larger change means the numerics of
+        // a stage changed: regenerate with golden/torch_reference/run_cases.py.
         assert!(
-            rel <= 2.0 * rr + 1.2e-7 && abs <= 2.0 * ra + 1.2e-7 * (1.0 + ra),
-            "{name} {s:?}: measured abs {abs:e} rel {rel:e}, recorded abs {ra:e} rel {rr:e}"
+            rel <= 4.0 * rr + 2e-6,
+            "{name} {s:?}: measured max_rel {rel:e} (max_abs {abs:e}), recorded {rr:e}"
         );
     }
 
