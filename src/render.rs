@@ -353,14 +353,18 @@ fn edge(a: f64, b: f64, c: f64, d: f64) -> f64 {
 }
 
 /// The Woop-Benthin-Wald watertight test (two-sided, `f64`), returning the hit
-/// if `NEAR <= t <= FAR`.
-#[inline]
-fn intersect(ray: &Ray, v: &[[f64; 3]; 3], id: u32) -> Option<Hit> {
-    let (kx, ky, kz) = (ray.kx, ray.ky, ray.kz);
+/// if `NEAR <= t <= FAR`. `KX, KY, KZ` are the ray's axis permutation (const
+/// parameters so the axis selection compiles to direct loads).
+#[inline(always)]
+fn intersect<const KX: usize, const KY: usize, const KZ: usize>(
+    ray: &Ray,
+    v: &[[f64; 3]; 3],
+    id: u32,
+) -> Option<Hit> {
     let o = &ray.o;
     let sh = |p: &[f64; 3]| {
         let q = [p[0] - o[0], p[1] - o[1], p[2] - o[2]];
-        (q[kx] - ray.sx * q[kz], q[ky] - ray.sy * q[kz], q[kz])
+        (q[KX] - ray.sx * q[KZ], q[KY] - ray.sy * q[KZ], q[KZ])
     };
     let (ax, ay, az) = sh(&v[0]);
     let (bx, by, bz) = sh(&v[1]);
@@ -389,6 +393,20 @@ fn intersect(ray: &Ray, v: &[[f64; 3]; 3], id: u32) -> Option<Hit> {
         det,
         id,
     })
+}
+
+/// Call `$f::<KX, KY, KZ>` for the ray's axis permutation.
+macro_rules! dispatch_axes {
+    ($ray:expr, $f:ident ( $($arg:expr),* )) => {
+        match ($ray.kx, $ray.ky, $ray.kz) {
+            (1, 2, 0) => $f::<1, 2, 0>($($arg),*),
+            (2, 1, 0) => $f::<2, 1, 0>($($arg),*),
+            (2, 0, 1) => $f::<2, 0, 1>($($arg),*),
+            (0, 2, 1) => $f::<0, 2, 1>($($arg),*),
+            (0, 1, 2) => $f::<0, 1, 2>($($arg),*),
+            _ => $f::<1, 0, 2>($($arg),*),
+        }
+    };
 }
 
 /// `(t, id)` lexicographic improvement.
@@ -457,7 +475,7 @@ impl Renderer {
         }
         let normals: Vec<Option<[f64; 3]>> = mesh
             .triangles
-            .iter()
+            .par_iter()
             .map(|t| normal_of(&tri_vertices(&mesh, t)))
             .collect();
         let live: Vec<u32> = (0..mesh.triangles.len() as u32)
@@ -500,13 +518,42 @@ impl Renderer {
     }
 
     fn closest_brute(&self, ray: &Ray) -> Option<Hit> {
+        let f = |r: &Ray| dispatch_axes!(r, brute_k(self, r));
+        f(ray)
+    }
+
+    fn closest_bvh(&self, ray: &Ray, stack: &mut Vec<(u32, f64)>) -> Option<Hit> {
+        dispatch_axes!(ray, bvh_k(self, ray, stack))
+    }
+}
+
+fn brute_k<const KX: usize, const KY: usize, const KZ: usize>(
+    this: &Renderer,
+    ray: &Ray,
+) -> Option<Hit> {
+    this.closest_brute_k::<KX, KY, KZ>(ray)
+}
+
+fn bvh_k<const KX: usize, const KY: usize, const KZ: usize>(
+    this: &Renderer,
+    ray: &Ray,
+    stack: &mut Vec<(u32, f64)>,
+) -> Option<Hit> {
+    this.closest_bvh_k::<KX, KY, KZ>(ray, stack)
+}
+
+impl Renderer {
+    fn closest_brute_k<const KX: usize, const KY: usize, const KZ: usize>(
+        &self,
+        ray: &Ray,
+    ) -> Option<Hit> {
         let mut best = None;
         for (i, tri) in self.mesh.triangles.iter().enumerate() {
             if self.normals[i].is_none() {
                 continue;
             }
             let v = tri_vertices(&self.mesh, tri);
-            if let Some(h) = intersect(ray, &v, i as u32) {
+            if let Some(h) = intersect::<KX, KY, KZ>(ray, &v, i as u32) {
                 if better(&h, &best) {
                     best = Some(h);
                 }
@@ -516,9 +563,13 @@ impl Renderer {
     }
 
     /// Rigorous box test (module doc); returns the lowest possible `t`.
-    #[inline]
-    fn node_bound(ray: &Ray, n: &Node, best_t: f64) -> Option<f64> {
-        let (kx, ky, kz) = (ray.kx, ray.ky, ray.kz);
+    #[inline(always)]
+    fn node_bound<const KX: usize, const KY: usize, const KZ: usize>(
+        ray: &Ray,
+        n: &Node,
+        best_t: f64,
+    ) -> Option<f64> {
+        let (kx, ky, kz) = (KX, KY, KZ);
         let o = &ray.o;
         let zl = n.min[kz] - o[kz];
         let zh = n.max[kz] - o[kz];
@@ -551,14 +602,18 @@ impl Renderer {
         Some(lo)
     }
 
-    fn closest_bvh(&self, ray: &Ray, stack: &mut Vec<(u32, f64)>) -> Option<Hit> {
+    fn closest_bvh_k<const KX: usize, const KY: usize, const KZ: usize>(
+        &self,
+        ray: &Ray,
+        stack: &mut Vec<(u32, f64)>,
+    ) -> Option<Hit> {
         let mut best: Option<Hit> = None;
         let mut best_t = FAR;
         if self.nodes.is_empty() {
             return None;
         }
         stack.clear();
-        if let Some(lo) = Self::node_bound(ray, &self.nodes[0], best_t) {
+        if let Some(lo) = Self::node_bound::<KX, KY, KZ>(ray, &self.nodes[0], best_t) {
             stack.push((0, lo));
         }
         while let Some((ni, lo)) = stack.pop() {
@@ -569,7 +624,7 @@ impl Renderer {
             if n.count > 0 {
                 let s = n.first as usize;
                 for tri in &self.tris[s..s + n.count as usize] {
-                    if let Some(h) = intersect(ray, &tri.v, tri.id) {
+                    if let Some(h) = intersect::<KX, KY, KZ>(ray, &tri.v, tri.id) {
                         if better(&h, &best) {
                             best_t = h.t;
                             best = Some(h);
@@ -579,8 +634,8 @@ impl Renderer {
             } else {
                 let c0 = n.first;
                 let c1 = n.first + 1;
-                let h0 = Self::node_bound(ray, &self.nodes[c0 as usize], best_t);
-                let h1 = Self::node_bound(ray, &self.nodes[c1 as usize], best_t);
+                let h0 = Self::node_bound::<KX, KY, KZ>(ray, &self.nodes[c0 as usize], best_t);
+                let h1 = Self::node_bound::<KX, KY, KZ>(ray, &self.nodes[c1 as usize], best_t);
                 match (h0, h1) {
                     (Some(l0), Some(l1)) => {
                         if l0 <= l1 {
@@ -780,7 +835,7 @@ fn build_bvh(mesh: &Mesh, live: &[u32]) -> (Vec<Node>, Vec<Tri>) {
         }];
     } else {
         let aabbs: Vec<obvhs::aabb::Aabb> = live
-            .iter()
+            .par_iter()
             .map(|&i| {
                 let v = tri_vertices(mesh, &mesh.triangles[i as usize]);
                 let mut lo = [f32::INFINITY; 3];
@@ -893,4 +948,33 @@ fn build_bvh(mesh: &Mesh, live: &[u32]) -> (Vec<Node>, Vec<Tri>) {
         return (vec![node], tris);
     }
     (nodes, tris)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn edge_sign_is_exact_when_products_round_equal() {
+        // a b = 1 + 2^-26 + 2^-54 rounds to 1 + 2^-26 = c d exactly: the plain
+        // difference is 0, the exact one 2^-54.
+        let a = 1.0 + 2f64.powi(-27);
+        let c = 1.0 + 2f64.powi(-26);
+        assert_eq!(a * a - c * 1.0, 0.0);
+        assert_eq!(edge(a, a, c, 1.0), 2f64.powi(-54));
+        assert_eq!(edge(c, 1.0, a, a), -(2f64.powi(-54)));
+        assert_eq!(edge(c, 1.0, c, 1.0), 0.0);
+        // Dekker's error term is exact
+        assert_eq!(two_prod_err(a, a, a * a), 2f64.powi(-54));
+    }
+
+    #[test]
+    fn ray_axis_permutation() {
+        let r = Ray::new([0.0; 3], [0.1, -0.2, 1.0]);
+        assert_eq!((r.kx, r.ky, r.kz), (0, 1, 2));
+        let r = Ray::new([0.0; 3], [0.1, -0.2, -1.0]);
+        assert_eq!((r.kx, r.ky, r.kz), (1, 0, 2));
+        let r = Ray::new([0.0; 3], [1.0, -1.0, 0.5]); // tie: first index
+        assert_eq!(r.kz, 0);
+    }
 }
