@@ -580,26 +580,28 @@ impl Renderer {
         };
         let m = 1e-12 * z0.abs().max(z1.abs());
         let lo = z0 - m;
-        if z1 + m < NEAR || lo > best_t {
-            return None;
-        }
         let (a0, a1) = if ray.sx >= 0.0 {
             (ray.sx * zl, ray.sx * zh)
         } else {
             (ray.sx * zh, ray.sx * zl)
         };
-        if (n.min[kx] - o[kx]) - a1 > 0.0 || (n.max[kx] - o[kx]) - a0 < 0.0 {
-            return None;
-        }
         let (b0, b1) = if ray.sy >= 0.0 {
             (ray.sy * zl, ray.sy * zh)
         } else {
             (ray.sy * zh, ray.sy * zl)
         };
-        if (n.min[ky] - o[ky]) - b1 > 0.0 || (n.max[ky] - o[ky]) - b0 < 0.0 {
-            return None;
+        // evaluated without short-circuit: one unpredictable branch per box
+        let miss = (z1 + m < NEAR)
+            | (lo > best_t)
+            | ((n.min[kx] - o[kx]) - a1 > 0.0)
+            | ((n.max[kx] - o[kx]) - a0 < 0.0)
+            | ((n.min[ky] - o[ky]) - b1 > 0.0)
+            | ((n.max[ky] - o[ky]) - b0 < 0.0);
+        if miss {
+            None
+        } else {
+            Some(lo)
         }
-        Some(lo)
     }
 
     fn closest_bvh_k<const KX: usize, const KY: usize, const KZ: usize>(
