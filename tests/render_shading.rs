@@ -300,3 +300,27 @@ fn rgb_chw_is_u8_over_255() {
     }
     assert!(out.hit_count() > 5);
 }
+
+#[test]
+fn rgb_chw_f32_equals_float32_division_for_every_byte() {
+    // torch: uint8 tensor .float() / 255 in float32; we go through f64, which
+    // must give the same f32 for every byte value.
+    let rgb: Vec<u8> = (0..=255u8).flat_map(|v| [v, 255 - v, v / 2]).collect();
+    let n = 256;
+    let out = focalpose::render::RenderOutput {
+        height: 16,
+        width: 16,
+        rgb: rgb.clone(),
+        depth: vec![0.0; n],
+        mask: vec![false; n],
+        triangle_id: vec![NO_HIT; n],
+        barycentric: vec![[0.0; 2]; n],
+    };
+    let t = out.rgb_chw::<f32>();
+    for p in 0..n {
+        for ch in 0..3 {
+            let want = rgb[3 * p + ch] as f32 / 255.0f32;
+            assert_eq!(t.data()[ch * n + p].to_bits(), want.to_bits());
+        }
+    }
+}
