@@ -81,11 +81,12 @@ pub struct RenderParams {
     pub height: usize,
     /// Image width `W` (columns).
     pub width: usize,
-    /// Intrinsics (`fx, fy > 0`).
+    /// Intrinsics (`1e-6 <= fx, fy <= 1e12`, `|cx|, |cy| <= 1e12`).
     pub k: Intrinsics<f64>,
     /// `TCO`, object to camera; `R` must be a rotation (to 1e-6).
     pub pose: Pose<f64>,
-    /// Pixel offset `o = (ox, oy)`: pixel `(r, c)` samples `(c + ox, r + oy)`.
+    /// Pixel offset `o = (ox, oy)`: pixel `(r, c)` samples `(c + ox, r + oy)`
+    /// (`|o| <= 1e6`).
     pub offset: [f64; 2],
     /// Rays per pixel per axis; `1` is the oracle (SPEC 4.4).
     pub supersample: usize,
@@ -128,14 +129,24 @@ impl RenderParams {
         }
         let k = &self.k;
         crate::error::ensure_finite("render intrinsics K", &[k.fx, k.fy, k.cx, k.cy])?;
-        if !(k.fx > 0.0 && k.fy > 0.0) {
+        let f_ok = |f: f64| (1e-6..=1e12).contains(&f);
+        if !(f_ok(k.fx) && f_ok(k.fy)) || k.cx.abs() > 1e12 || k.cy.abs() > 1e12 {
             return Err(Error::invalid(
                 "render intrinsics K",
-                format!("fx = {}, fy = {} (must be > 0)", k.fx, k.fy),
+                format!(
+                    "fx = {}, fy = {}, cx = {}, cy = {} (need 1e-6 <= f <= 1e12, |c| <= 1e12)",
+                    k.fx, k.fy, k.cx, k.cy
+                ),
             ));
         }
         crate::error::ensure_finite("render pose TCO", &self.pose.values())?;
         crate::error::ensure_finite("render pixel offset", &self.offset)?;
+        if self.offset.iter().any(|x| x.abs() > 1e6) {
+            return Err(Error::invalid(
+                "render pixel offset",
+                format!("{:?} (|o| must be <= 1e6)", self.offset),
+            ));
+        }
         let r = &self.pose.r;
         let mut err = 0.0f64;
         for i in 0..3 {

@@ -263,6 +263,12 @@ fn bad_render_parameters_are_typed_errors() {
     p.offset[0] = f64::NAN;
     cases.push(("offset", p));
     let mut p = ok_params();
+    p.offset[1] = 1e7;
+    cases.push(("offset", p));
+    let mut p = ok_params();
+    p.k.fy = 1e-9;
+    cases.push(("intrinsics", p));
+    let mut p = ok_params();
     p.supersample = 0;
     cases.push(("supersample", p));
     let mut p = ok_params();
