@@ -468,3 +468,29 @@ fn output_is_bitwise_independent_of_thread_count() {
     let again = r.render(&p).unwrap();
     assert_bits_equal(&outs[3].2, &again, "repeat");
 }
+
+#[test]
+fn bvh_equals_brute_force_on_the_demo_meshes() {
+    use focalpose::mesh::LoadOptions;
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let mut rng = Rng(11);
+    for obj in [
+        "golden/meshes/toy_chair/chair.obj",
+        "golden/meshes/snowman/snowman.obj",
+    ] {
+        let mesh = Mesh::load_obj(&root.join(obj), &LoadOptions::default()).unwrap();
+        let ps: Vec<RenderParams> = (0..2)
+            .map(|k| {
+                let t = [
+                    rng.range(-0.05, 0.05),
+                    rng.range(-0.05, 0.05),
+                    rng.range(1.3, 2.0),
+                ];
+                let off = if k == 0 { [0.0, 0.0] } else { [0.5, 0.5] };
+                params(60, 80, 70.0, random_rot(&mut rng), t, off)
+            })
+            .collect();
+        let hits = check_bvh_eq_brute(mesh, &ps, obj);
+        assert!(hits > 500, "{obj}: {hits}");
+    }
+}
