@@ -224,3 +224,47 @@ fn no_mask_and_identity() {
     assert_eq!(same.k, k);
     assert_eq!(same.bbox, None);
 }
+
+#[test]
+fn mask_from_box_matches_release() {
+    let p = dir().join("cases.json");
+    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&p).unwrap()).unwrap();
+    let cases = v["mask_from_box"].as_array().expect("mask_from_box cases");
+    assert_eq!(cases.len(), 4);
+    for c in cases {
+        let b: Vec<f64> = c["box"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|x| x.as_f64().unwrap())
+            .collect();
+        let (h, w) = (
+            c["h"].as_u64().unwrap() as usize,
+            c["w"].as_u64().unwrap() as usize,
+        );
+        let want: Vec<u8> = c["mask"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|x| x.as_u64().unwrap() as u8)
+            .collect();
+        let bb = focalpose::BBox {
+            x1: b[0],
+            y1: b[1],
+            x2: b[2],
+            y2: b[3],
+        };
+        let got = focalpose::preprocess::mask_from_box(&bb, h, w).unwrap();
+        assert_eq!(got, want, "box {b:?}");
+    }
+    let bad = focalpose::BBox {
+        x1: f64::NAN,
+        y1: 0.0,
+        x2: 1.0,
+        y2: 1.0,
+    };
+    assert!(matches!(
+        focalpose::preprocess::mask_from_box(&bad, 4, 4),
+        Err(Error::NonFinite { .. })
+    ));
+}

@@ -147,9 +147,18 @@ def main():
         out.append(dict(case=case, input=name, rule=rule, target_hw=list(target), torch_threads=threads,
                         k_in=K.tolist(), k_out=[float(v) for v in oK.reshape(-1)],
                         bbox=box))
+    # Cars masks: the release's make_masks_from_det of the box clipped at 0.
+    mfb = []
+    for box, h, w in [([-3.7, 2.2, 9.9, 7.5], 9, 13), ([0.5, -1.0, 20.0, 30.0], 9, 13),
+                      ([4.999, 3.0, 5.0, 8.0], 9, 13), ([2.0, 1.0, 11.7, 8.2], 9, 13)]:
+        det = torch.as_tensor([np.clip(np.array(box, dtype=np.float32), a_min=0, a_max=None)])
+        m = torch.zeros((1, h, w)).byte()
+        x1, y1, x2, y2 = det[0].cpu().int().tolist()
+        m[0, y1:y2, x1:x2] = True
+        mfb.append(dict(box=box, h=h, w=w, mask=m[0].flatten().tolist()))
     (OUT / "cases.json").write_text(json.dumps(dict(
         torch=torch.__version__, torchvision=torchvision.__version__,
-        numpy=np.__version__, cases=out), indent=1))
+        numpy=np.__version__, cases=out, mask_from_box=mfb), indent=1))
 
 
 if __name__ == "__main__":
