@@ -2,7 +2,8 @@
 //! ([`pix3d`]) and the cars datasets StanfordCars3D / CompCars3D ([`cars`]),
 //! each producing a [`Dataset`] of [`Sample`]s with the ground-truth K, TCO
 //! and box of the released code, plus a deterministic shard split
-//! ([`Dataset::shard`], the CLI's `--shard K/N`).
+//! ([`Dataset::shard`], the CLI's `--shard K/N`). [`synth`] samples the
+//! training-data distributions (SPEC 8).
 //!
 //! Bad input (unreadable or malformed JSON, a missing or mistyped key, a
 //! non-finite number, an unknown class, nothing left after filtering) is a
@@ -10,6 +11,7 @@
 
 pub mod cars;
 pub mod pix3d;
+pub mod synth;
 
 use std::path::{Path, PathBuf};
 
