@@ -31,6 +31,10 @@
 //! formula moves the principal point by -0.5 px at scale 1 (the release
 //! does this; the goldens confirm it).
 //!
+//! Cars images are first resized to width 300 with Pillow's Lanczos
+//! (`ANTIALIAS`) filter by the released readers: [`cars_resize`] /
+//! [`resize_lanczos_pil`] reproduce Pillow bit for bit.
+//!
 //! The release treats a target `(a, b)` as `(min, max)`, i.e. landscape; a
 //! target with `H > W` is rejected here instead of silently swapped.
 
@@ -482,6 +486,147 @@ fn k_crop_resize_release_f32(k: [f32; 4], bx: [f32; 4], crop_resize: (f32, f32))
         (fw - 1.0) / 2.0 + sx * dx,
         (fh - 1.0) / 2.0 + sy * dy,
     ]
+}
+
+/// Fixed-point precision of Pillow's 8-bit resampling (`32 - 8 - 2`).
+const PIL_PRECISION_BITS: u32 = 22;
+
+fn pil_sinc(x: f64) -> f64 {
+    if x == 0.0 {
+        1.0
+    } else {
+        let x = x * std::f64::consts::PI;
+        libm::sin(x) / x
+    }
+}
+
+fn pil_lanczos(x: f64) -> f64 {
+    if (-3.0..3.0).contains(&x) {
+        pil_sinc(x) * pil_sinc(x / 3.0)
+    } else {
+        0.0
+    }
+}
+
+/// Pillow's `precompute_coeffs` + `normalize_coeffs_8bpc` for the Lanczos
+/// filter (support 3) over one axis: per output index the first source
+/// index, the tap count and the fixed-point weights.
+fn pil_coeffs(n_in: usize, n_out: usize) -> Vec<(usize, Vec<i32>)> {
+    let scale = n_in as f64 / n_out as f64;
+    let filterscale = scale.max(1.0);
+    let support = 3.0 * filterscale;
+    (0..n_out)
+        .map(|xx| {
+            let center = (xx as f64 + 0.5) * scale;
+            let ss = 1.0 / filterscale;
+            let xmin = ((center - support + 0.5) as i64).max(0) as usize;
+            let xmax = ((center + support + 0.5) as i64).min(n_in as i64) as usize;
+            let taps = xmax.saturating_sub(xmin);
+            let mut k: Vec<f64> = (0..taps)
+                .map(|x| pil_lanczos((x as f64 + xmin as f64 - center + 0.5) * ss))
+                .collect();
+            let ww: f64 = k.iter().fold(0.0, |a, &b| a + b);
+            if ww != 0.0 {
+                for v in &mut k {
+                    *v /= ww;
+                }
+            }
+            let one = (1u32 << PIL_PRECISION_BITS) as f64;
+            let fixed = k
+                .iter()
+                .map(|&v| {
+                    if v < 0.0 {
+                        (-0.5 + v * one) as i32
+                    } else {
+                        (0.5 + v * one) as i32
+                    }
+                })
+                .collect();
+            (xmin, fixed)
+        })
+        .collect()
+}
+
+fn pil_clip8(acc: i32) -> u8 {
+    (acc >> PIL_PRECISION_BITS).clamp(0, 255) as u8
+}
+
+/// Pillow `Image.resize((w, h), Image.LANCZOS)` (= the removed
+/// `Image.ANTIALIAS` the released cars readers use) of an RGB picture, with
+/// Pillow's two passes (horizontal over the source rows the vertical pass
+/// needs, then vertical), double-precision coefficients rounded to 22-bit
+/// fixed point and integer accumulation (bit-exact with Pillow's C code,
+/// not its SIMD fork). A pass is skipped when its size is unchanged.
+pub fn resize_lanczos_pil(image: &Picture, out_hw: (usize, usize)) -> Result<Picture> {
+    let (oh, ow) = out_hw;
+    let (h, w) = (image.height, image.width);
+    if oh == 0 || ow == 0 || h == 0 || w == 0 || image.rgb.len() != 3 * h * w {
+        return Err(Error::invalid(
+            "lanczos resize",
+            format!("{h}x{w} picture ({} bytes) to {oh}x{ow}", image.rgb.len()),
+        ));
+    }
+    let half = 1i32 << (PIL_PRECISION_BITS - 1);
+    let cv = pil_coeffs(h, oh);
+    let (mut src, mut row0) = (image.rgb.clone(), 0usize);
+    if ow != w {
+        // Rows the vertical pass reads.
+        let first = cv[0].0;
+        let last = cv[oh - 1].0 + cv[oh - 1].1.len();
+        let ch = pil_coeffs(w, ow);
+        let rows = last - first;
+        let mut tmp = vec![0u8; rows * ow * 3];
+        tmp.par_chunks_mut(ow * 3).enumerate().for_each(|(r, out)| {
+            let line = &image.rgb[(r + first) * w * 3..(r + first + 1) * w * 3];
+            for (xx, (xmin, k)) in ch.iter().enumerate() {
+                let mut ss = [half; 3];
+                for (x, &kx) in k.iter().enumerate() {
+                    let p = &line[(xmin + x) * 3..(xmin + x) * 3 + 3];
+                    for c in 0..3 {
+                        ss[c] += p[c] as i32 * kx;
+                    }
+                }
+                for c in 0..3 {
+                    out[xx * 3 + c] = pil_clip8(ss[c]);
+                }
+            }
+        });
+        src = tmp;
+        row0 = first;
+    }
+    let cur_w = ow;
+    if oh == h {
+        // No vertical pass: the horizontal pass covered every row.
+        return Picture::new(ow, oh, src);
+    }
+    let mut out = vec![0u8; oh * cur_w * 3];
+    out.par_chunks_mut(cur_w * 3)
+        .enumerate()
+        .for_each(|(yy, o)| {
+            let (ymin, k) = &cv[yy];
+            for xx in 0..cur_w {
+                let mut ss = [half; 3];
+                for (y, &ky) in k.iter().enumerate() {
+                    let r = ymin + y - row0;
+                    let p = &src[(r * cur_w + xx) * 3..(r * cur_w + xx) * 3 + 3];
+                    for c in 0..3 {
+                        ss[c] += p[c] as i32 * ky;
+                    }
+                }
+                for c in 0..3 {
+                    o[xx * 3 + c] = pil_clip8(ss[c]);
+                }
+            }
+        });
+    Picture::new(cur_w, oh, out)
+}
+
+/// The released cars readers' first step: resize to width 300,
+/// `H = int(300 * h / w)`, with [`resize_lanczos_pil`].
+pub fn cars_resize(image: &Picture) -> Result<Picture> {
+    let w = crate::dataset::cars::RESIZED_WIDTH;
+    let h = ((w * image.height) as f64 / image.width.max(1) as f64) as usize;
+    resize_lanczos_pil(image, (h, w))
 }
 
 #[cfg(test)]

@@ -268,3 +268,38 @@ fn mask_from_box_matches_release() {
         Err(Error::NonFinite { .. })
     ));
 }
+
+#[test]
+fn pil_lanczos_matches_pillow() {
+    let p = dir().join("cases.json");
+    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&p).unwrap()).unwrap();
+    let cases = v["pil_lanczos"].as_array().expect("pil_lanczos cases");
+    assert_eq!(cases.len(), 6);
+    for c in cases {
+        let img =
+            Picture::load(&dir().join(format!("in_{}.png", c["input"].as_str().unwrap()))).unwrap();
+        let hw = (
+            c["out_hw"][0].as_u64().unwrap() as usize,
+            c["out_hw"][1].as_u64().unwrap() as usize,
+        );
+        let want = Picture::load(&dir().join(c["file"].as_str().unwrap())).unwrap();
+        let got = if hw.1 == 300 {
+            focalpose::preprocess::cars_resize(&img).unwrap()
+        } else {
+            focalpose::preprocess::resize_lanczos_pil(&img, hw).unwrap()
+        };
+        assert_eq!((got.height, got.width), hw, "{c}");
+        let diff = got
+            .rgb
+            .iter()
+            .zip(&want.rgb)
+            .filter(|(a, b)| a != b)
+            .count();
+        assert_eq!(diff, 0, "{c}: {diff} u8 values differ from Pillow");
+    }
+    let img = Picture::new(2, 2, vec![0; 12]).unwrap();
+    assert!(matches!(
+        focalpose::preprocess::resize_lanczos_pil(&img, (0, 3)),
+        Err(Error::Invalid { .. })
+    ));
+}

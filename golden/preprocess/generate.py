@@ -147,6 +147,19 @@ def main():
         out.append(dict(case=case, input=name, rule=rule, target_hw=list(target), torch_threads=threads,
                         k_in=K.tolist(), k_out=[float(v) for v in oK.reshape(-1)],
                         bbox=box))
+    # Pillow LANCZOS (= the released ANTIALIAS) resizes: the cars readers'
+    # width-300 step, plus down-sampling and single-axis cases.
+    pil = []
+    for name, size in [("a97x131", None), ("b160x120", None), ("b160x120", (70, 50)),
+                       ("a97x131", (40, 64)), ("c60x90", (60, 45)), ("e61x60", (30, 60))]:
+        im = Image.fromarray(inputs[name][0])
+        if size is None:
+            w = 300
+            size = (int(w * im.size[1] / im.size[0]), w)
+        out_im = im.resize((size[1], size[0]), Image.LANCZOS)
+        fname = f"out_pil_{name}_{size[0]}x{size[1]}.png"
+        out_im.save(OUT / fname)
+        pil.append(dict(input=name, out_hw=list(size), file=fname))
     # Cars masks: the release's make_masks_from_det of the box clipped at 0.
     mfb = []
     for box, h, w in [([-3.7, 2.2, 9.9, 7.5], 9, 13), ([0.5, -1.0, 20.0, 30.0], 9, 13),
@@ -158,7 +171,7 @@ def main():
         mfb.append(dict(box=box, h=h, w=w, mask=m[0].flatten().tolist()))
     (OUT / "cases.json").write_text(json.dumps(dict(
         torch=torch.__version__, torchvision=torchvision.__version__,
-        numpy=np.__version__, cases=out, mask_from_box=mfb), indent=1))
+        numpy=np.__version__, cases=out, mask_from_box=mfb, pil_lanczos=pil), indent=1))
 
 
 if __name__ == "__main__":
