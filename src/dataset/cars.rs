@@ -21,8 +21,8 @@
 //!
 //! Computed as the release does: the image is resized to `W = 300`,
 //! `H = int(300 * height / width)` (the caller resizes the pixels with
-//! `crate::preprocess::cars_resize`, Pillow's `ANTIALIAS` as the release); `K = [[f, 0, W//2 + u], [0, f, H//2 + v],
-//! [0, 0, 1]]`; `R = Rz(pi) Rz(theta) Rx(elevation)^T Ry(azimuth)`,
+//! `crate::preprocess::cars_resize`, Pillow's `ANTIALIAS` as the release);
+//! `K = [[f, 0, W//2 + u], [0, f, H//2 + v], [0, 0, 1]]`; `R = Rz(pi) Rz(theta) Rx(elevation)^T Ry(azimuth)`,
 //! `t = Rz(pi) (0, 0, distance) = (0, 0, distance)`, with the right-handed
 //! axis rotations `Rx(a) = [[1,0,0],[0,c,-s],[0,s,c]]`,
 //! `Ry(a) = [[c,0,s],[0,1,0],[-s,0,c]]`, `Rz(a) = [[c,-s,0],[s,c,0],[0,0,1]]`
