@@ -44,9 +44,47 @@ fn bench(c: &mut Criterion) {
     });
 }
 
+fn stages(c: &mut Criterion) {
+    use focalpose::preprocess::{resize_bilinear, roi_pool, BilinearKernel};
+    let src: Vec<f32> = (0..3 * 640 * 640)
+        .map(|i| (i % 251) as f32 / 255.0)
+        .collect();
+    c.bench_function("roi_pool 3x640x640 box 641x641", |b| {
+        b.iter(|| {
+            roi_pool(
+                black_box(&src),
+                3,
+                640,
+                640,
+                [0.0, -80.0, 640.0, 560.0],
+                640,
+                640,
+            )
+        })
+    });
+    for kernel in [BilinearKernel::ChannelsLast, BilinearKernel::Generic] {
+        c.bench_function(
+            &format!("resize_bilinear 3x131x131 -> 640x640 {kernel:?}"),
+            |b| {
+                b.iter(|| {
+                    resize_bilinear(
+                        black_box(&src[..3 * 131 * 131]),
+                        3,
+                        131,
+                        131,
+                        640,
+                        640,
+                        kernel,
+                    )
+                })
+            },
+        );
+    }
+}
+
 criterion_group! {
     name = benches;
     config = Criterion::default().sample_size(10);
-    targets = bench
+    targets = bench, stages
 }
 criterion_main!(benches);

@@ -333,6 +333,27 @@ pub fn roi_pool(
     out
 }
 
+/// IEEE fused multiply-add `a * b + c` of f32 with a single rounding,
+/// bit-identical to `f32::mul_add`, but fast without a hardware FMA target
+/// feature: the product of two f32 is exact in f64; the f64 sum rounded to
+/// f32 is correct unless that sum was inexact and lies exactly halfway
+/// between two f32 (or is below the f32 normal range), where it falls back
+/// to `mul_add` (the musl `fmaf` method).
+#[inline]
+pub fn fma32(a: f32, b: f32, c: f32) -> f32 {
+    let xy = a as f64 * b as f64;
+    let z = c as f64;
+    let r = xy + z;
+    let bits = r.to_bits();
+    let halfway = bits & 0x1fff_ffff == 0x1000_0000;
+    let tiny = r != 0.0 && r.abs() < f32::MIN_POSITIVE as f64;
+    if (!halfway || (r - xy == z && r - z == xy)) && !tiny && r.is_finite() {
+        r as f32
+    } else {
+        a.mul_add(b, c)
+    }
+}
+
 /// Per output index of one axis: the two source indices and weights of
 /// PyTorch's CPU `upsample_bilinear2d` with `align_corners=False` and no
 /// scale factor (float32: `scale = in / out`, `src = scale (d + 0.5) - 0.5`
@@ -345,7 +366,7 @@ fn linear_taps(n_in: usize, n_out: usize, fused: bool) -> Vec<(usize, usize, f32
     (0..n_out)
         .map(|d| {
             let mut s = if fused {
-                scale.mul_add(d as f32 + 0.5, -0.5)
+                fma32(scale, d as f32 + 0.5, -0.5)
             } else {
                 scale * (d as f32 + 0.5) - 0.5
             };
@@ -416,16 +437,16 @@ pub fn resize_bilinear(
             let (x0, x1, wx0, wx1) = tx[x];
             *v = match kernel {
                 BilinearKernel::Generic => {
-                    let t0 = r0[x0].mul_add(wx0, r0[x1] * wx1);
-                    let t1 = r1[x0].mul_add(wx0, r1[x1] * wx1);
-                    t0.mul_add(hy0, t1 * hy1)
+                    let t0 = fma32(r0[x0], wx0, r0[x1] * wx1);
+                    let t1 = fma32(r1[x0], wx0, r1[x1] * wx1);
+                    fma32(t0, hy0, t1 * hy1)
                 }
                 BilinearKernel::ChannelsLast => {
                     let (w00, w01) = (hy0 * wx0, hy0 * wx1);
                     let (w10, w11) = (hy1 * wx0, hy1 * wx1);
-                    let s = r0[x0].mul_add(w00, r0[x1] * w01);
-                    let s = r1[x0].mul_add(w10, s);
-                    r1[x1].mul_add(w11, s)
+                    let s = fma32(r0[x0], w00, r0[x1] * w01);
+                    let s = fma32(r1[x0], w10, s);
+                    fma32(r1[x1], w11, s)
                 }
             };
         }
@@ -640,6 +661,55 @@ mod tests {
         let k = [500.0f32, 400.0, 30.25, 20.5];
         let out = k_crop_resize_release_f32(k, [0.0, 0.0, 60.0, 40.0], (40.0, 60.0));
         assert_eq!(out, [500.0, 400.0, 29.75, 20.0]);
+    }
+
+    #[test]
+    fn fma32_equals_mul_add() {
+        // Random bit patterns over a wide exponent range, plus values of
+        // the preprocessing's kind (u8/255 and weights in [0, 1]).
+        let mut st = 0x1234_5678_9abc_def0u64;
+        let mut next = || {
+            st ^= st << 13;
+            st ^= st >> 7;
+            st ^= st << 17;
+            st
+        };
+        for i in 0..2_000_000u32 {
+            let r = next();
+            let (a, b, c) = if i % 2 == 0 {
+                let f = |x: u64| {
+                    f32::from_bits(
+                        ((x as u32) & 0x807f_ffff) | ((100 + (x >> 40) as u32 % 56) << 23),
+                    )
+                };
+                (f(r), f(r >> 7), f(r >> 13))
+            } else {
+                (
+                    (r % 256) as f32 / 255.0,
+                    ((r >> 8) % 100_000) as f32 / 100_000.0,
+                    ((r >> 30) % 256) as f32 / 255.0 * 0.37,
+                )
+            };
+            let want = a.mul_add(b, c);
+            assert_eq!(
+                fma32(a, b, c).to_bits(),
+                want.to_bits(),
+                "{a:e} {b:e} {c:e}"
+            );
+        }
+        // Halfway cases where one rounding differs from two.
+        let a = 1.0f32 + f32::EPSILON;
+        let b = 1.0f32 - f32::EPSILON / 2.0;
+        for c in [1e-9f32, -1e-9, 0.5, -2.0, 1e-30] {
+            assert_eq!(fma32(a, b, c).to_bits(), a.mul_add(b, c).to_bits());
+        }
+        // (1 + 2^-12)^2 + 2^-80: the f64 sum is an exact f32 halfway point
+        // (naive double rounding gives 1 + 2^-11, the fma 1 + 2^-11 + 2^-23).
+        let a = 1.0f32 + 2f32.powi(-12);
+        let c = 2f32.powi(-80);
+        let naive = ((a as f64) * (a as f64) + c as f64) as f32;
+        assert_ne!(naive.to_bits(), a.mul_add(a, c).to_bits());
+        assert_eq!(fma32(a, a, c).to_bits(), a.mul_add(a, c).to_bits());
     }
 
     #[test]
