@@ -150,15 +150,28 @@ fn deterministic_across_thread_counts() {
         .iter()
         .find(|c| c.name == "a97x131_aspect_640x640_t1")
         .expect("case");
-    let base = run(c);
+    let generic = cs
+        .iter()
+        .find(|c| c.name == "b160x120_aspect_640x640_t4")
+        .expect("case");
+    let img = Picture::load(&dir().join("in_a97x131.png")).unwrap();
+    let all = || {
+        (
+            run(c),
+            run(generic),
+            focalpose::preprocess::cars_resize(&img).unwrap(),
+            focalpose::preprocess::resize_lanczos_pil(&img, (40, 64)).unwrap(),
+        )
+    };
+    let base = all();
     for n in [1, 2, 4] {
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(n)
             .build()
             .unwrap();
-        let o = pool.install(|| run(c));
+        let o = pool.install(all);
         assert_eq!(o, base, "threads {n}");
-        assert_eq!(o.k.fx.to_bits(), base.k.fx.to_bits());
+        assert_eq!(o.0.k.fx.to_bits(), base.0.k.fx.to_bits());
     }
 }
 
