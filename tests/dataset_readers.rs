@@ -390,3 +390,31 @@ fn cars_bad_input() {
     assert!(matches!(e, Error::Invalid { .. }), "{e}");
     assert!(e.to_string().contains("no sample"), "{e}");
 }
+
+#[test]
+fn pix3d_mask_file_labels() {
+    let root = mini();
+    let exp = read_json(&root.join("expected.json"));
+    let want: Vec<Vec<u8>> = exp["mask_bed_0001_labels"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|r| {
+            r.as_array()
+                .unwrap()
+                .iter()
+                .map(|v| v.as_u64().unwrap() as u8)
+                .collect()
+        })
+        .collect();
+    let ds = pix3d::load(&root, &root.join("pix3d.json"), &["bed".to_string()], None).unwrap();
+    let mp = ds.samples[0].mask_path.as_ref().unwrap();
+    let (labels, h, w) = pix3d::load_mask_labels(mp).unwrap();
+    assert_eq!((h, w), (want.len(), want[0].len()));
+    assert_eq!(labels, want.concat());
+    assert!(labels.contains(&1) && labels.contains(&0));
+    let e = pix3d::load_mask_labels(&root.join("mask/none.png")).unwrap_err();
+    assert!(matches!(e, Error::Io { .. }), "{e}");
+    let e = pix3d::load_mask_labels(&root.join("pix3d.json")).unwrap_err();
+    assert!(matches!(e, Error::Format { .. }), "{e}");
+}

@@ -13,6 +13,7 @@ import json
 from pathlib import Path
 
 import numpy as np
+from PIL import Image
 
 OUT = Path(__file__).resolve().parent
 DROPPED = {"bed": 217, "chair": 2563, "sofa": 76, "table": 257}
@@ -122,6 +123,12 @@ def pix3d():
         all=expect_pix3d(entries, ["bed", "chair", "sofa", "table"], None),
         test_chair_bed=expect_pix3d(entries, ["chair", "bed"], test_ids),
     )
+    # A mask file and the release's labels: np.array(asarray(img) / 255, uint8).
+    (d / "mask" / "bed").mkdir(parents=True, exist_ok=True)
+    grey = np.random.default_rng(5).choice(np.array([0, 1, 127, 128, 254, 255], np.uint8), size=(7, 9))
+    Image.fromarray(grey).save(d / "mask" / "bed" / "0001.png")
+    exp["mask_bed_0001_labels"] = np.array(np.asarray(Image.open(d / "mask" / "bed" / "0001.png")) / 255,
+                                           dtype=np.uint8).tolist()
     (d / "expected.json").write_text(json.dumps(exp, indent=1))
 
     # The release's "drop one entry per class" rule on a long sofa list.

@@ -56,6 +56,37 @@ pub fn mask_labels(grey: &[u8]) -> Vec<u8> {
     grey.iter().map(|&v| u8::from(v == 255)).collect()
 }
 
+/// Read a Pix3D mask file (8-bit grey PNG) as the release's labels
+/// ([`mask_labels`]): returns `(labels, H, W)`. A file with colour is
+/// converted to grey first (the release would fail on it). Size-limited
+/// like [`crate::picture::Picture::load`].
+pub fn load_mask_labels(path: &Path) -> Result<(Vec<u8>, usize, usize)> {
+    let name = path.display().to_string();
+    let open = || {
+        image::ImageReader::open(path)
+            .map_err(|e| Error::io(path, e))?
+            .with_guessed_format()
+            .map_err(|e| Error::io(path, e))
+    };
+    let (w, h) = open()?
+        .into_dimensions()
+        .map_err(|e| Error::format(&name, format!("not a readable mask image: {e}")))?;
+    let px = w as u64 * h as u64;
+    if px > crate::picture::MAX_PIXELS {
+        return Err(Error::Limit {
+            what: format!("{name}: mask pixels"),
+            limit: crate::picture::MAX_PIXELS,
+            got: px,
+        });
+    }
+    let img = open()?
+        .decode()
+        .map_err(|e| Error::format(&name, format!("not a readable mask image: {e}")))?;
+    let grey = img.to_luma8();
+    let (w, h) = (grey.width() as usize, grey.height() as usize);
+    Ok((mask_labels(grey.as_raw()), h, w))
+}
+
 /// Load `json` (usually `root/pix3d.json`) for `classes` (empty = all four),
 /// resolving `img`/`mask` against `root`; with `test_list` keep only the
 /// released test split.
