@@ -38,6 +38,8 @@
 //! The release treats a target `(a, b)` as `(min, max)`, i.e. landscape; a
 //! target with `H > W` is rejected here instead of silently swapped.
 
+#![warn(missing_docs)]
+
 use rayon::prelude::*;
 
 use crate::picture::Picture;

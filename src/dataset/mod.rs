@@ -9,6 +9,8 @@
 //! non-finite number, an unknown class, nothing left after filtering) is a
 //! typed [`Error`] naming the file, the entry (index and id) and the key.
 
+#![warn(missing_docs)]
+
 pub mod cars;
 pub mod pix3d;
 pub mod synth;
