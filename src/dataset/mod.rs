@@ -2,14 +2,18 @@
 //! ([`pix3d`]) and the cars datasets StanfordCars3D / CompCars3D ([`cars`]),
 //! each producing a [`Dataset`] of [`Sample`]s with the ground-truth K, TCO
 //! and box of the released code, plus a deterministic shard split
-//! ([`Dataset::shard`], the CLI's `--shard K/N`).
+//! ([`Dataset::shard`], the CLI's `--shard K/N`). [`synth`] samples the
+//! training-data distributions (SPEC 8).
 //!
 //! Bad input (unreadable or malformed JSON, a missing or mistyped key, a
 //! non-finite number, an unknown class, nothing left after filtering) is a
 //! typed [`Error`] naming the file, the entry (index and id) and the key.
 
+#![warn(missing_docs)]
+
 pub mod cars;
 pub mod pix3d;
+pub mod synth;
 
 use std::path::{Path, PathBuf};
 
