@@ -311,7 +311,32 @@ def selftest():
         for n, v in d.tensors.items():
             assert np.all(np.isfinite(v.astype(np.float64))), n
     _, n = hook_check(c, fp)
-    print(f"selftest ok: reference f32/f64 finite, hook equals reference on {n} tensors")
+    # the hook on a forward without the focal update (K_out = K_in)
+    from hook import DumpHook
+    import reference as R
+    from PIL import Image
+    rust, _ = read_dump(fp)
+    img = np.asarray(Image.open(c["image"]).convert("RGB"))
+    image = (torch.as_tensor(img.transpose(2, 0, 1).copy()).float() / 255).unsqueeze(0)
+    verts = R.load_obj_vertices(c["mesh"])
+    pts = torch.as_tensor(R.crop_points(verts, "release")).float().unsqueeze(0)
+    net = FocalPoseNet(16)
+    R.load_state_dict(net, transform_heads(generate_state_dict(net, 5)))
+    model = R.TorchPosePredictor(net.eval(), R.DumpRenderer(rust, torch.float32, "cpu"), pts, (24, 32), 1.5)
+    TCO, K = R.init_theta(cfg, c["box"], c["K"], img.shape[:2], verts, torch.float32, "cpu")
+    hk = DumpHook(model)
+    with torch.no_grad():
+        model(image, K, ["obj"], TCO, 2, False)
+    hk.remove()
+    t = hk.dump.tensors
+    for i in (1, 2):
+        p = f"iter{i:02d}"
+        assert np.array_equal(t[f"{p}/K_out"], t[f"{p}/K_in"]) and np.array_equal(t[f"{p}/K_crop_out"], t[f"{p}/K_crop_in"])
+        assert f"{p}/TCO_out" in t and f"{p}/features" in t and f"{p}/net/layer4" in t
+    assert np.array_equal(t["iter02/TCO_in"], t["iter01/TCO_out"])
+    assert not hasattr(model.__dict__, "crop_inputs") and "crop_inputs" not in model.__dict__
+    print(f"selftest ok: reference f32/f64 finite, hook equals reference on {n} tensors, "
+          "hook without focal update ok, methods restored")
 
 
 if __name__ == "__main__":
