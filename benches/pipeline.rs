@@ -9,7 +9,9 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use criterion::Criterion;
-use focalpose::demo::{demo_case, demo_weights, observation, WEIGHT_SEED_COARSE, WEIGHT_SEED_REFINER};
+use focalpose::demo::{
+    demo_case, demo_weights, observation, WEIGHT_SEED_COARSE, WEIGHT_SEED_REFINER,
+};
 use focalpose::pipeline::{DumpLevel, NetworkPredictor, Pipeline};
 use focalpose::resnet::{FocalPoseNet, ResNetConfig};
 
@@ -17,9 +19,11 @@ fn peak_rss_mb() -> f64 {
     std::fs::read_to_string("/proc/self/status")
         .ok()
         .and_then(|s| {
-            s.lines()
-                .find(|l| l.starts_with("VmHWM:"))
-                .and_then(|l| l.split_whitespace().nth(1).and_then(|v| v.parse::<f64>().ok()))
+            s.lines().find(|l| l.starts_with("VmHWM:")).and_then(|l| {
+                l.split_whitespace()
+                    .nth(1)
+                    .and_then(|v| v.parse::<f64>().ok())
+            })
         })
         .map(|kb| kb / 1024.0)
         .unwrap_or(f64::NAN)
@@ -30,11 +34,26 @@ fn main() {
         .ok()
         .and_then(|v| v.parse().ok())
         .unwrap_or(2);
-    let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .unwrap();
     let case = demo_case().unwrap();
     let net_cfg = ResNetConfig::resnet50();
-    let coarse = Arc::new(FocalPoseNet::<f32>::from_state_dict(&net_cfg, &demo_weights(&net_cfg, WEIGHT_SEED_COARSE).unwrap()).unwrap());
-    let refiner = Arc::new(FocalPoseNet::<f32>::from_state_dict(&net_cfg, &demo_weights(&net_cfg, WEIGHT_SEED_REFINER).unwrap()).unwrap());
+    let coarse = Arc::new(
+        FocalPoseNet::<f32>::from_state_dict(
+            &net_cfg,
+            &demo_weights(&net_cfg, WEIGHT_SEED_COARSE).unwrap(),
+        )
+        .unwrap(),
+    );
+    let refiner = Arc::new(
+        FocalPoseNet::<f32>::from_state_dict(
+            &net_cfg,
+            &demo_weights(&net_cfg, WEIGHT_SEED_REFINER).unwrap(),
+        )
+        .unwrap(),
+    );
     let rss_loaded = peak_rss_mb();
     let mut cfg = case.config.clone();
     cfg.n_refiner = 15;
@@ -43,9 +62,17 @@ fn main() {
     let obs = observation::<f32>(&case);
     // The network inputs of a real run, for the forward-only baseline.
     let inputs: Vec<_> = {
-        let mut p2 = Pipeline::<f32>::new(pipe.geometry.config.clone(), case.renderer.clone(), (640, 640)).unwrap();
+        let mut p2 = Pipeline::<f32>::new(
+            pipe.geometry.config.clone(),
+            case.renderer.clone(),
+            (640, 640),
+        )
+        .unwrap();
         p2.dump_level = DumpLevel::Full;
-        let mut pred = NetworkPredictor { coarse: coarse.clone(), refiner: refiner.clone() };
+        let mut pred = NetworkPredictor {
+            coarse: coarse.clone(),
+            refiner: refiner.clone(),
+        };
         let r = pool.install(|| p2.run(&obs, &mut pred).unwrap());
         (1..=16)
             .map(|i| {
@@ -63,7 +90,10 @@ fn main() {
     let mut g = c.benchmark_group(format!("pipeline_release_640x640_{threads}threads"));
     g.bench_function("end_to_end_coarse_plus_15", |b| {
         b.iter(|| {
-            let mut pred = NetworkPredictor { coarse: coarse.clone(), refiner: refiner.clone() };
+            let mut pred = NetworkPredictor {
+                coarse: coarse.clone(),
+                refiner: refiner.clone(),
+            };
             pool.install(|| pipe.run(&obs, &mut pred).unwrap())
         })
     });
@@ -84,7 +114,10 @@ fn main() {
     let mut t_fwd = Duration::ZERO;
     for _ in 0..reps {
         let t0 = Instant::now();
-        let mut pred = NetworkPredictor { coarse: coarse.clone(), refiner: refiner.clone() };
+        let mut pred = NetworkPredictor {
+            coarse: coarse.clone(),
+            refiner: refiner.clone(),
+        };
         pool.install(|| pipe.run(&obs, &mut pred).unwrap());
         t_e2e += t0.elapsed();
         let t0 = Instant::now();

@@ -122,6 +122,13 @@ pub struct RunArgs {
     /// Write an overlay picture (the final render over the image).
     #[arg(long)]
     pub overlay: Option<PathBuf>,
+    /// Ground-truth TCO for the overlay panel (input | ground truth |
+    /// prediction); defaults to the oracle target when given.
+    #[arg(long, value_name = "R00,..,R22,TX,TY,TZ", allow_hyphen_values = true)]
+    pub gt_pose: Option<String>,
+    /// Ground-truth intrinsics fx,fy,cx,cy for the overlay panel.
+    #[arg(long = "gt-K", value_name = "FX,FY,CX,CY", allow_hyphen_values = true)]
+    pub gt_k: Option<String>,
     /// Print the result as JSON.
     #[arg(long)]
     pub json: bool,
@@ -213,7 +220,9 @@ pub fn load_net<T: Real>(cfg: &ResNetConfig, path: &Path) -> Result<Arc<FocalPos
     Ok(Arc::new(FocalPoseNet::from_state_dict(cfg, &sd)?))
 }
 
-/// The final render at full-image size, blended over the image.
+/// The final render at full-image size blended over the image: the panel
+/// input | prediction, or input | ground truth | prediction when a ground
+/// truth is given.
 pub fn write_overlay<T: Real>(
     path: &Path,
     picture: &Picture,
@@ -221,23 +230,30 @@ pub fn write_overlay<T: Real>(
     r: &RunResult<T>,
     bbox: &BBox<f64>,
     offset: [f64; 2],
+    gt: Option<(Pose<f64>, Intrinsics<f64>)>,
 ) -> Result<()> {
-    let rend = renderer.render(&crate::render::RenderParams {
-        height: picture.height,
-        width: picture.width,
-        k: r.k.cast(),
-        pose: r.pose.cast(),
-        offset,
-        supersample: 1,
-    })?;
-    let pic = crate::overlay::overlay(
-        picture,
-        &rend,
-        0.6,
-        &[(*bbox, crate::overlay::colors::BOX_INPUT)],
-    )?;
-    let pic = crate::overlay::panel(&[picture.clone(), pic])?;
-    pic.save_png(path)
+    let draw = |pose: Pose<f64>, k: Intrinsics<f64>| -> Result<Picture> {
+        let rend = renderer.render(&crate::render::RenderParams {
+            height: picture.height,
+            width: picture.width,
+            k,
+            pose,
+            offset,
+            supersample: 1,
+        })?;
+        crate::overlay::overlay(
+            picture,
+            &rend,
+            0.6,
+            &[(*bbox, crate::overlay::colors::BOX_INPUT)],
+        )
+    };
+    let mut panels = vec![picture.clone()];
+    if let Some((p, k)) = gt {
+        panels.push(draw(p, k)?);
+    }
+    panels.push(draw(r.pose.cast(), r.k.cast())?);
+    crate::overlay::panel(&panels)?.save_png(path)
 }
 
 fn run_typed<T: Real + IntoDumpData>(
@@ -247,6 +263,15 @@ fn run_typed<T: Real + IntoDumpData>(
     k_given: Intrinsics<f64>,
     bbox: BBox<f64>,
 ) -> Result<i32> {
+    let gt = match (&args.gt_pose, &args.gt_k, &args.oracle_pose, &args.oracle_k) {
+        (Some(p), Some(k), _, _) | (None, None, Some(p), Some(k)) => {
+            Some((parse_pose("--gt-pose", p)?, parse_k("--gt-K", k)?))
+        }
+        (Some(_), None, _, _) | (None, Some(_), _, _) => {
+            return Err(Error::invalid("--gt-pose/--gt-K", "give both or neither"))
+        }
+        _ => None,
+    };
     let renderer = load_renderer(&args.mesh)?;
     let mut pipe = Pipeline::<T>::new(
         cfg.clone(),
@@ -300,7 +325,7 @@ fn run_typed<T: Real + IntoDumpData>(
         dump.write(d)?;
     }
     if let Some(o) = &args.overlay {
-        write_overlay(o, picture, &renderer, &result, &bbox, cfg.render_offset)?;
+        write_overlay(o, picture, &renderer, &result, &bbox, cfg.render_offset, gt)?;
     }
     if args.json {
         println!(
