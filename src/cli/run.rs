@@ -264,11 +264,12 @@ fn run_typed<T: Real + IntoDumpData>(
     bbox: BBox<f64>,
 ) -> Result<i32> {
     let gt = match (&args.gt_pose, &args.gt_k, &args.oracle_pose, &args.oracle_k) {
-        (Some(p), Some(k), _, _) | (None, None, Some(p), Some(k)) => {
-            Some((parse_pose("--gt-pose", p)?, parse_k("--gt-K", k)?))
-        }
+        (Some(p), Some(k), _, _) => Some((parse_pose("--gt-pose", p)?, parse_k("--gt-K", k)?)),
         (Some(_), None, _, _) | (None, Some(_), _, _) => {
             return Err(Error::invalid("--gt-pose/--gt-K", "give both or neither"))
+        }
+        (None, None, Some(p), Some(k)) => {
+            Some((parse_pose("--oracle-pose", p)?, parse_k("--oracle-K", k)?))
         }
         _ => None,
     };
