@@ -223,6 +223,23 @@ fn corrupt_files_are_typed_errors() {
         let e = load_bytes(&st[..cut]).unwrap_err();
         assert!(matches!(e, Error::Format { .. }), "cut {cut}: {e}");
     }
+    // A header declaring far more data than the file holds: refused
+    // without allocating the declared size.
+    let hdr = br#"{"w":{"dtype":"F32","shape":[1000000000],"data_offsets":[0,4000000000]}}"#;
+    let mut lie = (hdr.len() as u64).to_le_bytes().to_vec();
+    lie.extend_from_slice(hdr);
+    lie.extend_from_slice(&[0u8; 16]);
+    let e = load_bytes(&lie).unwrap_err();
+    assert!(matches!(e, Error::Format { .. }), "{e}");
+    // A float64 tensor where the state dict needs float32.
+    let p64 = tmp("f64.safetensors");
+    focalpose::resnet::weights::write_safetensors(
+        &p64,
+        &[("pose_fc.bias".into(), AnyTensor::F64(Tensor::zeros(&[9])))],
+    )
+    .unwrap();
+    let e = StateDict::load(&p64).unwrap_err();
+    assert!(e.to_string().contains("pose_fc.bias"), "{e}");
     // Not a file.
     let e = StateDict::load(Path::new("/nonexistent/w.safetensors")).unwrap_err();
     assert!(matches!(e, Error::Io { .. }), "{e}");
