@@ -81,3 +81,11 @@ fn tiny_inputs_resnet34_bitwise() {
     // 1x1 spatial maps in layer3/4 (mat-vec shaped GEMMs).
     check::<f32>(&ResNetConfig::resnet34().scaled(4), &[2, 6, 20, 33]);
 }
+
+#[test]
+fn tiled_paths_bitwise_240x320() {
+    // At 240x320 the stem, layer1 3x3/1x1 and layer2 1x1 convolutions take
+    // the task-tiled path (fixed tiles, sequential GEMMs); width/4 keeps it
+    // cheap.
+    check::<f32>(&ResNetConfig::resnet50().scaled(4), &[2, 6, 240, 320]);
+}

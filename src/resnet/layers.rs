@@ -10,11 +10,16 @@
 //! an im2col built in chunks of output rows (about [`IM2COL_LIMIT`]
 //! elements at once, so memory stays bounded for large inputs).
 //!
-//! Determinism (SPEC 0): faer's GEMM splits work over output blocks only,
-//! so its bits do not depend on the thread count (checked by the tests);
-//! every other loop is parallel over outputs with a sequential reduction.
-//! Chunk sizes depend only on the layer shapes, never on the thread count
-//! or the batch.
+//! Parallelism and determinism (SPEC 0): a convolution with enough output
+//! pixels is split into fixed column tiles ([`TILE_COLS`] pixels for 1x1,
+//! whole im2col chunks otherwise) whose boundaries depend only on the layer
+//! shape; each tile is one task (its own im2col chunk, kept in cache, then
+//! a sequential faer GEMM into its disjoint output columns). Smaller
+//! convolutions run one faer GEMM with faer's parallelism, which splits
+//! over output blocks only. Either way each output's reduction order is
+//! fixed, so the bits do not depend on the thread count (checked by the
+//! tests); every other loop is parallel over outputs with a sequential
+//! reduction, and nothing depends on the batch.
 
 use crate::Real;
 use rayon::prelude::*;
@@ -40,8 +45,11 @@ fn par() -> faer::Par {
     }
 }
 
+/// `C += A B` on faer. SAFETY (caller): `c` points to an `m x n` row-major
+/// block with row stride `ldc`, valid for writes, not aliased by `a`/`b`
+/// and not written concurrently by anyone else.
 #[allow(clippy::too_many_arguments)]
-fn gemm_impl<T: faer::traits::ComplexField + Copy>(
+unsafe fn gemm_impl<T: faer::traits::ComplexField + Copy>(
     m: usize,
     n: usize,
     k: usize,
@@ -49,22 +57,82 @@ fn gemm_impl<T: faer::traits::ComplexField + Copy>(
     lda: usize,
     b: &[T],
     ldb: usize,
-    c: &mut [T],
+    c: *mut T,
     ldc: usize,
+    par: faer::Par,
 ) {
     // Row-major C = A B is column-major C^T = B^T A^T (same memory).
     let bt = faer::MatRef::from_column_major_slice_with_stride(b, n, k, ldb);
     let at = faer::MatRef::from_column_major_slice_with_stride(a, k, m, lda);
-    let ct = faer::MatMut::from_column_major_slice_with_stride_mut(c, n, m, ldc);
+    let ct = unsafe { faer::MatMut::from_raw_parts_mut(c, n, m, 1isize, ldc as isize) };
     // Mat-vec shapes run sequentially: faer's threaded mat-vec splits the
     // reduction axis (SPEC 0).
     let par = if m == 1 || n == 1 {
         faer::Par::Seq
     } else {
-        par()
+        par
     };
     faer::linalg::matmul::matmul(ct, faer::Accum::Add, bt, at, T::one_impl(), par);
 }
+
+/// Raw-pointer GEMM dispatch for `f32`/`f64`. SAFETY: as [`gemm_impl`].
+#[allow(clippy::too_many_arguments)]
+unsafe fn gemm_raw<T: Real>(
+    m: usize,
+    n: usize,
+    k: usize,
+    a: &[T],
+    lda: usize,
+    b: &[T],
+    ldb: usize,
+    c: *mut T,
+    ldc: usize,
+    par: faer::Par,
+) {
+    if m == 0 || n == 0 {
+        return;
+    }
+    assert!(a.len() >= (m - 1) * lda + k && (k == 0 || b.len() >= (k - 1) * ldb + n));
+    if TypeId::of::<T>() == TypeId::of::<f32>() {
+        // SAFETY: T is f32 (same type, same layout).
+        unsafe {
+            let a = std::slice::from_raw_parts(a.as_ptr() as *const f32, a.len());
+            let b = std::slice::from_raw_parts(b.as_ptr() as *const f32, b.len());
+            gemm_impl::<f32>(m, n, k, a, lda, b, ldb, c as *mut f32, ldc, par);
+        }
+    } else if TypeId::of::<T>() == TypeId::of::<f64>() {
+        // SAFETY: T is f64 (same type, same layout).
+        unsafe {
+            let a = std::slice::from_raw_parts(a.as_ptr() as *const f64, a.len());
+            let b = std::slice::from_raw_parts(b.as_ptr() as *const f64, b.len());
+            gemm_impl::<f64>(m, n, k, a, lda, b, ldb, c as *mut f64, ldc, par);
+        }
+    } else {
+        unreachable!("Real is implemented for f32 and f64 only");
+    }
+}
+
+/// A raw output pointer shared by tasks that write disjoint blocks.
+#[derive(Clone, Copy)]
+struct SharedOut<T>(*mut T);
+// SAFETY: only used for disjoint writes (see ConvBn::forward).
+unsafe impl<T> Send for SharedOut<T> {}
+unsafe impl<T> Sync for SharedOut<T> {}
+
+impl<T> SharedOut<T> {
+    /// The pointer offset by `i` elements (within the same allocation).
+    fn at(&self, i: usize) -> *mut T {
+        // SAFETY: callers pass offsets inside the output buffer.
+        unsafe { self.0.add(i) }
+    }
+}
+
+/// Output columns per tile of a 1x1 convolution run as independent tasks.
+pub const TILE_COLS: usize = 1024;
+
+/// Minimum number of tiles for the task-parallel path; below it one GEMM
+/// uses faer's own (output-block) parallelism.
+pub const MIN_TASKS: usize = 4;
 
 /// `c += a * b` with row-major operands: `a` is `m x k` (row stride `lda`),
 /// `b` is `k x n` (row stride `ldb`), `c` is `m x n` (row stride `ldc`).
@@ -84,29 +152,9 @@ pub fn gemm<T: Real>(
     if m == 0 || n == 0 {
         return;
     }
-    if TypeId::of::<T>() == TypeId::of::<f32>() {
-        // SAFETY: T is f32 (same type, same layout).
-        let (a, b, c) = unsafe {
-            (
-                std::slice::from_raw_parts(a.as_ptr() as *const f32, a.len()),
-                std::slice::from_raw_parts(b.as_ptr() as *const f32, b.len()),
-                std::slice::from_raw_parts_mut(c.as_mut_ptr() as *mut f32, c.len()),
-            )
-        };
-        gemm_impl::<f32>(m, n, k, a, lda, b, ldb, c, ldc);
-    } else if TypeId::of::<T>() == TypeId::of::<f64>() {
-        // SAFETY: T is f64 (same type, same layout).
-        let (a, b, c) = unsafe {
-            (
-                std::slice::from_raw_parts(a.as_ptr() as *const f64, a.len()),
-                std::slice::from_raw_parts(b.as_ptr() as *const f64, b.len()),
-                std::slice::from_raw_parts_mut(c.as_mut_ptr() as *mut f64, c.len()),
-            )
-        };
-        gemm_impl::<f64>(m, n, k, a, lda, b, ldb, c, ldc);
-    } else {
-        unreachable!("Real is implemented for f32 and f64 only");
-    }
+    assert!(c.len() >= (m - 1) * ldc + n, "gemm output too small");
+    // SAFETY: `c` is an exclusive borrow covering the m x n block.
+    unsafe { gemm_raw(m, n, k, a, lda, b, ldb, c.as_mut_ptr(), ldc, par()) }
 }
 
 /// A convolution (no bias in the checkpoint) followed by an eval-mode
@@ -200,44 +248,105 @@ impl<T: Real> ConvBn<T> {
         out.par_chunks_mut(hw)
             .zip(self.b.par_iter())
             .for_each(|(row, &b)| row.fill(b));
-        if self.k == 1 && self.stride == 1 && self.pad == 0 {
-            gemm(self.cout, hw, kk, &self.w, kk, x, h * w, &mut out, hw);
-        } else if self.k == 1 && self.pad == 0 {
-            let s = self.stride;
-            let mut sub = vec![T::zero(); self.cin * hw];
-            sub.par_chunks_mut(hw).enumerate().for_each(|(c, dst)| {
-                let src = &x[c * h * w..(c + 1) * h * w];
-                for oy in 0..ho {
-                    for ox in 0..wo {
-                        dst[oy * wo + ox] = src[oy * s * w + ox * s];
+        let optr = SharedOut(out.as_mut_ptr());
+        if self.k == 1 && self.pad == 0 {
+            let sub;
+            let src: &[T] = if self.stride == 1 {
+                x
+            } else {
+                let s = self.stride;
+                let mut v = vec![T::zero(); self.cin * hw];
+                v.par_chunks_mut(hw).enumerate().for_each(|(c, dst)| {
+                    let src = &x[c * h * w..(c + 1) * h * w];
+                    for oy in 0..ho {
+                        for ox in 0..wo {
+                            dst[oy * wo + ox] = src[oy * s * w + ox * s];
+                        }
                     }
-                }
-            });
-            gemm(self.cout, hw, kk, &self.w, kk, &sub, hw, &mut out, hw);
+                });
+                sub = v;
+                &sub
+            };
+            let ntasks = hw.div_ceil(TILE_COLS);
+            if ntasks >= MIN_TASKS {
+                // Fixed column tiles (shape-only), each a sequential GEMM.
+                (0..ntasks).into_par_iter().for_each(|t| {
+                    let c0 = t * TILE_COLS;
+                    let n = (hw - c0).min(TILE_COLS);
+                    // SAFETY: tile t writes only columns c0..c0+n of each
+                    // output row: disjoint from every other tile; `out` is
+                    // alive and not otherwise accessed during the loop.
+                    unsafe {
+                        gemm_raw(
+                            self.cout,
+                            n,
+                            kk,
+                            &self.w,
+                            kk,
+                            &src[c0..],
+                            hw,
+                            optr.at(c0),
+                            hw,
+                            faer::Par::Seq,
+                        )
+                    }
+                });
+            } else {
+                gemm(self.cout, hw, kk, &self.w, kk, src, hw, &mut out, hw);
+            }
         } else {
             // Chunks of about IM2COL_LIMIT elements (cache-sized), but at
             // least IM2COL_MIN_COLS output columns so each GEMM stays large.
             let rows_per_chunk = (IM2COL_LIMIT / (kk * wo))
                 .max(IM2COL_MIN_COLS.div_ceil(wo))
                 .clamp(1, ho);
-            let mut cols = vec![T::zero(); kk * rows_per_chunk * wo];
-            let mut r0 = 0;
-            while r0 < ho {
-                let r1 = (r0 + rows_per_chunk).min(ho);
-                let n = (r1 - r0) * wo;
-                self.im2col(x, h, w, wo, r0, r1, &mut cols[..kk * n]);
-                gemm(
-                    self.cout,
-                    n,
-                    kk,
-                    &self.w,
-                    kk,
-                    &cols[..kk * n],
-                    n,
-                    &mut out[r0 * wo..],
-                    hw,
-                );
-                r0 = r1;
+            let nchunks = ho.div_ceil(rows_per_chunk);
+            if nchunks >= MIN_TASKS {
+                // Each task builds its own im2col chunk (stays in cache) and
+                // runs a sequential GEMM into its columns.
+                (0..nchunks).into_par_iter().for_each(|t| {
+                    let r0 = t * rows_per_chunk;
+                    let r1 = (r0 + rows_per_chunk).min(ho);
+                    let n = (r1 - r0) * wo;
+                    let mut cols = vec![T::zero(); kk * n];
+                    self.im2col(x, h, w, wo, r0, r1, &mut cols, false);
+                    // SAFETY: task t writes only columns r0*wo..r1*wo of
+                    // each output row, disjoint from every other task.
+                    unsafe {
+                        gemm_raw(
+                            self.cout,
+                            n,
+                            kk,
+                            &self.w,
+                            kk,
+                            &cols,
+                            n,
+                            optr.at(r0 * wo),
+                            hw,
+                            faer::Par::Seq,
+                        )
+                    }
+                });
+            } else {
+                let mut cols = vec![T::zero(); kk * rows_per_chunk * wo];
+                let mut r0 = 0;
+                while r0 < ho {
+                    let r1 = (r0 + rows_per_chunk).min(ho);
+                    let n = (r1 - r0) * wo;
+                    self.im2col(x, h, w, wo, r0, r1, &mut cols[..kk * n], true);
+                    gemm(
+                        self.cout,
+                        n,
+                        kk,
+                        &self.w,
+                        kk,
+                        &cols[..kk * n],
+                        n,
+                        &mut out[r0 * wo..],
+                        hw,
+                    );
+                    r0 = r1;
+                }
             }
         }
         if residual.is_some() || relu {
@@ -248,7 +357,17 @@ impl<T: Real> ConvBn<T> {
 
     /// im2col of output rows `r0..r1` into `cols` (`kk x (r1-r0)*wo`).
     #[allow(clippy::too_many_arguments)]
-    fn im2col(&self, x: &[T], h: usize, w: usize, wo: usize, r0: usize, r1: usize, cols: &mut [T]) {
+    fn im2col(
+        &self,
+        x: &[T],
+        h: usize,
+        w: usize,
+        wo: usize,
+        r0: usize,
+        r1: usize,
+        cols: &mut [T],
+        parallel: bool,
+    ) {
         let n = (r1 - r0) * wo;
         let (k, s, p) = (self.k, self.stride, self.pad);
         // Valid output columns for kernel column kx: 0 <= ox*s + kx - p < w.
@@ -261,7 +380,7 @@ impl<T: Real> ConvBn<T> {
             };
             (lo.min(wo), hi.max(lo.min(wo)))
         };
-        cols.par_chunks_mut(n).enumerate().for_each(|(r, dst)| {
+        let fill = |(r, dst): (usize, &mut [T])| {
             let ci = r / (k * k);
             let ky = (r / k) % k;
             let kx = r % k;
@@ -288,7 +407,12 @@ impl<T: Real> ConvBn<T> {
                     }
                 }
             }
-        });
+        };
+        if parallel {
+            cols.par_chunks_mut(n).enumerate().for_each(fill);
+        } else {
+            cols.chunks_mut(n).enumerate().for_each(fill);
+        }
     }
 }
 
