@@ -471,7 +471,12 @@ impl<T: Real + IntoDumpData> Pipeline<T> {
             crate::error::ensure_finite(&format!("{p}/outputs"), &pred.outputs)?;
             if taps {
                 for (name, t) in &pred.taps {
-                    d.push_tensor(&format!("{p}/net/{name}"), t);
+                    // Batch of one: the dump drops the batch dimension.
+                    let shape = match t.shape() {
+                        [1, rest @ ..] => rest.to_vec(),
+                        s => s.to_vec(),
+                    };
+                    d.push(&format!("{p}/net/{name}"), &shape, t.data().to_vec());
                 }
             }
             if let Some(f) = &pred.features {
