@@ -14,6 +14,7 @@ pub mod dataset;
 pub mod demo;
 pub mod dump;
 pub mod error;
+pub mod eval;
 pub mod geometry;
 pub mod init;
 pub mod losses;
