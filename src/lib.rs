@@ -24,10 +24,12 @@ pub mod nprandom;
 pub mod overlay;
 pub mod picture;
 pub mod pipeline;
+pub mod plots;
 pub mod preprocess;
 pub mod real;
 pub mod render;
 pub mod resnet;
+pub mod synth_dataset;
 pub mod tensor;
 pub mod update;
 

@@ -8,6 +8,7 @@ use clap::{Parser, Subcommand};
 mod args;
 mod compare;
 mod demo;
+mod eval;
 mod forward;
 mod render;
 mod run;
@@ -33,6 +34,8 @@ pub enum Command {
     Render(render::RenderArgs),
     /// Run the FocalPose network on an input tensor (SPEC 3).
     Forward(forward::ForwardArgs),
+    /// Evaluate on a dataset or a predictions file; tables, plots, shard merge.
+    Eval(eval::EvalArgs),
 }
 
 /// Parse the arguments, run, and return the exit status.
@@ -51,6 +54,7 @@ pub fn main() -> i32 {
         Command::Compare(a) => compare::run(a),
         Command::Render(a) => return render::run(&a),
         Command::Forward(a) => forward::run(&a).map(|()| 0),
+        Command::Eval(a) => eval::run(a),
     };
     match result {
         Ok(code) => code,

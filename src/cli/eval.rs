@@ -1,0 +1,205 @@
+//! `focalpose eval` (issue 6; SPEC 7): score a predictions file or run the
+//! pipeline over a dataset, or merge shard outputs; writes `errors.csv`,
+//! `failures.csv`, `table.md`, `table.json` (and plots) into `--out`.
+//! Exit status: 0 all images scored, 1 some failed, 2 bad input.
+
+use std::path::PathBuf;
+
+use clap::Args;
+
+use crate::config::{Config, Dataset as DsKind};
+use crate::dataset::{cars, pix3d, Dataset};
+use crate::eval::*;
+use crate::{Error, Result};
+
+/// Arguments of `focalpose eval`.
+#[derive(Debug, Args)]
+pub struct EvalArgs {
+    /// Pix3D root (reads ROOT/pix3d.json, meshes under ROOT/model/).
+    #[arg(long)]
+    pub pix3d: Option<PathBuf>,
+    /// Pix3D classes (comma-separated; default all four).
+    #[arg(long, value_delimiter = ',')]
+    pub classes: Vec<String>,
+    /// Pix3D test list (the released split).
+    #[arg(long)]
+    pub test_list: Option<PathBuf>,
+    /// Cars annotations (JSON lines), with --cars-root and --meshes.
+    #[arg(long)]
+    pub cars: Option<PathBuf>,
+    /// Root of the cars images.
+    #[arg(long)]
+    pub cars_root: Option<PathBuf>,
+    /// Cars dataset name (stanfordcars3d, compcars3d).
+    #[arg(long, default_value = "stanfordcars3d")]
+    pub cars_name: String,
+    /// Mesh directory (`<mesh_id>.obj` or `<mesh_id>/model.obj`).
+    #[arg(long)]
+    pub meshes: Option<PathBuf>,
+    /// Score this predictions file (JSON lines) instead of running.
+    #[arg(long)]
+    pub predictions: Option<PathBuf>,
+    /// Predictor of a pipeline run: oracle or noisy.
+    #[arg(long, default_value = "oracle")]
+    pub predictor: String,
+    /// Noise std of the noisy predictor.
+    #[arg(long, default_value_t = 0.02)]
+    pub sigma: f64,
+    /// Seed of the noisy predictor.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Profile: paper or release.
+    #[arg(long, default_value = "release")]
+    pub profile: String,
+    /// Refiner iterations (default: the profile's).
+    #[arg(long)]
+    pub iterations: Option<usize>,
+    /// Network input size HxW (default: the profile's).
+    #[arg(long)]
+    pub net_size: Option<String>,
+    /// Shard K/N of the dataset (0-based).
+    #[arg(long)]
+    pub shard: Option<String>,
+    /// Merge these shard output directories (recomputes the table).
+    #[arg(long, num_args = 1..)]
+    pub merge: Vec<PathBuf>,
+    /// Embedded default: a synthetic dataset of N images of the demo chair.
+    #[arg(long)]
+    pub demo: Option<usize>,
+    /// Write SVG plots into OUT/plots.
+    #[arg(long)]
+    pub plots: bool,
+    /// No progress bar.
+    #[arg(long)]
+    pub quiet: bool,
+    /// Output directory.
+    #[arg(long)]
+    pub out: PathBuf,
+}
+
+fn load_dataset(a: &EvalArgs) -> Result<(Dataset, MeshLocator, DsKind)> {
+    if let Some(n) = a.demo {
+        let root = a.out.join("demo_dataset");
+        let json = crate::synth_dataset::write_demo_dataset(&root, n)?;
+        let ds = pix3d::load(&root, &json, &[], None)?;
+        return Ok((ds, MeshLocator::Pix3d, DsKind::Pix3d));
+    }
+    match (&a.pix3d, &a.cars) {
+        (Some(root), None) => {
+            let ds = pix3d::load(
+                root,
+                &root.join("pix3d.json"),
+                &a.classes,
+                a.test_list.as_deref(),
+            )?;
+            let loc = a
+                .meshes
+                .clone()
+                .map(MeshLocator::Dir)
+                .unwrap_or(MeshLocator::Pix3d);
+            Ok((ds, loc, DsKind::Pix3d))
+        }
+        (None, Some(ann)) => {
+            let root = a.cars_root.clone().unwrap_or_else(|| PathBuf::from("."));
+            let ds = cars::load(&root, ann, &a.cars_name)?;
+            let m = a.meshes.clone().ok_or_else(|| {
+                Error::invalid(
+                    "--meshes",
+                    "needed with --cars (directory of <model_id>.obj)",
+                )
+            })?;
+            Ok((ds, MeshLocator::Dir(m), DsKind::Cars))
+        }
+        _ => Err(Error::invalid(
+            "eval",
+            "give exactly one of --pix3d ROOT, --cars ANNOTATIONS, --demo N, or --merge DIRS",
+        )),
+    }
+}
+
+fn finish(
+    a: &EvalArgs,
+    res: &EvalResults,
+    shard: Option<(usize, usize)>,
+    len: usize,
+) -> Result<i32> {
+    let t = write_outputs(&a.out, res, shard, len)?;
+    if let Some(t) = &t {
+        print!("{}", table_markdown(t));
+        if a.plots {
+            crate::plots::write_all(res, &a.out.join("plots"))?;
+        }
+    }
+    for f in &res.failures {
+        eprintln!("failed: image {} ({}): {}", f.index, f.id, f.reason);
+    }
+    Ok(if res.failures.is_empty() { 0 } else { 1 })
+}
+
+/// Run `focalpose eval`.
+pub fn run(a: EvalArgs) -> Result<i32> {
+    if !a.merge.is_empty() {
+        let res = merge_shards(&a.merge)?;
+        let len = res.images.len() + res.failures.len();
+        return finish(&a, &res, None, len);
+    }
+    let shard = a.shard.as_deref().map(parse_shard).transpose()?;
+    let (ds, loc, kind) = load_dataset(&a)?;
+    let meshes = MeshCache::load(&ds.root, &ds.samples, &loc);
+    let res = if let Some(p) = &a.predictions {
+        let preds = read_predictions(p)?;
+        score_predictions(&ds, &preds, &meshes, shard, !a.quiet)?
+    } else {
+        let mut config = match a.profile.as_str() {
+            "release" => Config::release(kind),
+            "paper" => Config::paper(kind),
+            p => {
+                return Err(Error::invalid(
+                    "--profile",
+                    format!("'{p}' (paper or release)"),
+                ))
+            }
+        };
+        if let Some(n) = a.iterations {
+            config.n_refiner = n;
+        }
+        if let Some(s) = &a.net_size {
+            let (h, w) = s
+                .split_once('x')
+                .and_then(|(h, w)| Some((h.parse().ok()?, w.parse().ok()?)))
+                .filter(|&(h, w): &(usize, usize)| h > 0 && w > 0)
+                .ok_or_else(|| Error::invalid("--net-size", format!("'{s}' (expected HxW)")))?;
+            config.net_h = h;
+            config.net_w = w;
+        }
+        let predictor = match a.predictor.as_str() {
+            "oracle" => PredictorChoice::Oracle,
+            "noisy" => {
+                if !(a.sigma >= 0.0 && a.sigma.is_finite()) {
+                    return Err(Error::invalid("--sigma", format!("{}", a.sigma)));
+                }
+                PredictorChoice::Noisy {
+                    sigma: a.sigma,
+                    seed: a.seed,
+                }
+            }
+            p => {
+                return Err(Error::invalid(
+                    "--predictor",
+                    format!("'{p}' (oracle or noisy)"),
+                ))
+            }
+        };
+        run_dataset::<f64>(
+            &ds,
+            &meshes,
+            &RunOptions {
+                config,
+                predictor,
+                shard,
+                progress: !a.quiet,
+            },
+        )?
+    };
+    finish(&a, &res, shard, ds.samples.len())
+}
