@@ -28,6 +28,7 @@ pub mod plots;
 pub mod preprocess;
 pub mod real;
 pub mod render;
+pub mod report;
 pub mod resnet;
 pub mod synth_dataset;
 pub mod tensor;

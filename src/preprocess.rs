@@ -31,8 +31,14 @@
 //! formula moves the principal point by -0.5 px at scale 1 (the release
 //! does this; the goldens confirm it).
 //!
+//! Cars images are first resized to width 300 with Pillow's Lanczos
+//! (`ANTIALIAS`) filter by the released readers: [`cars_resize`] /
+//! [`resize_lanczos_pil`] reproduce Pillow bit for bit.
+//!
 //! The release treats a target `(a, b)` as `(min, max)`, i.e. landscape; a
 //! target with `H > W` is rejected here instead of silently swapped.
+
+#![warn(missing_docs)]
 
 use rayon::prelude::*;
 
@@ -329,6 +335,27 @@ pub fn roi_pool(
     out
 }
 
+/// IEEE fused multiply-add `a * b + c` of f32 with a single rounding,
+/// bit-identical to `f32::mul_add`, but fast without a hardware FMA target
+/// feature: the product of two f32 is exact in f64; the f64 sum rounded to
+/// f32 is correct unless that sum was inexact and lies exactly halfway
+/// between two f32 (or is below the f32 normal range), where it falls back
+/// to `mul_add` (the musl `fmaf` method).
+#[inline]
+pub fn fma32(a: f32, b: f32, c: f32) -> f32 {
+    let xy = a as f64 * b as f64;
+    let z = c as f64;
+    let r = xy + z;
+    let bits = r.to_bits();
+    let halfway = bits & 0x1fff_ffff == 0x1000_0000;
+    let tiny = r != 0.0 && r.abs() < f32::MIN_POSITIVE as f64;
+    if (!halfway || (r - xy == z && r - z == xy)) && !tiny && r.is_finite() {
+        r as f32
+    } else {
+        a.mul_add(b, c)
+    }
+}
+
 /// Per output index of one axis: the two source indices and weights of
 /// PyTorch's CPU `upsample_bilinear2d` with `align_corners=False` and no
 /// scale factor (float32: `scale = in / out`, `src = scale (d + 0.5) - 0.5`
@@ -341,7 +368,7 @@ fn linear_taps(n_in: usize, n_out: usize, fused: bool) -> Vec<(usize, usize, f32
     (0..n_out)
         .map(|d| {
             let mut s = if fused {
-                scale.mul_add(d as f32 + 0.5, -0.5)
+                fma32(scale, d as f32 + 0.5, -0.5)
             } else {
                 scale * (d as f32 + 0.5) - 0.5
             };
@@ -412,16 +439,16 @@ pub fn resize_bilinear(
             let (x0, x1, wx0, wx1) = tx[x];
             *v = match kernel {
                 BilinearKernel::Generic => {
-                    let t0 = r0[x0].mul_add(wx0, r0[x1] * wx1);
-                    let t1 = r1[x0].mul_add(wx0, r1[x1] * wx1);
-                    t0.mul_add(hy0, t1 * hy1)
+                    let t0 = fma32(r0[x0], wx0, r0[x1] * wx1);
+                    let t1 = fma32(r1[x0], wx0, r1[x1] * wx1);
+                    fma32(t0, hy0, t1 * hy1)
                 }
                 BilinearKernel::ChannelsLast => {
                     let (w00, w01) = (hy0 * wx0, hy0 * wx1);
                     let (w10, w11) = (hy1 * wx0, hy1 * wx1);
-                    let s = r0[x0].mul_add(w00, r0[x1] * w01);
-                    let s = r1[x0].mul_add(w10, s);
-                    r1[x1].mul_add(w11, s)
+                    let s = fma32(r0[x0], w00, r0[x1] * w01);
+                    let s = fma32(r1[x0], w10, s);
+                    fma32(r1[x1], w11, s)
                 }
             };
         }
@@ -484,6 +511,147 @@ fn k_crop_resize_release_f32(k: [f32; 4], bx: [f32; 4], crop_resize: (f32, f32))
     ]
 }
 
+/// Fixed-point precision of Pillow's 8-bit resampling (`32 - 8 - 2`).
+const PIL_PRECISION_BITS: u32 = 22;
+
+fn pil_sinc(x: f64) -> f64 {
+    if x == 0.0 {
+        1.0
+    } else {
+        let x = x * std::f64::consts::PI;
+        libm::sin(x) / x
+    }
+}
+
+fn pil_lanczos(x: f64) -> f64 {
+    if (-3.0..3.0).contains(&x) {
+        pil_sinc(x) * pil_sinc(x / 3.0)
+    } else {
+        0.0
+    }
+}
+
+/// Pillow's `precompute_coeffs` + `normalize_coeffs_8bpc` for the Lanczos
+/// filter (support 3) over one axis: per output index the first source
+/// index, the tap count and the fixed-point weights.
+fn pil_coeffs(n_in: usize, n_out: usize) -> Vec<(usize, Vec<i32>)> {
+    let scale = n_in as f64 / n_out as f64;
+    let filterscale = scale.max(1.0);
+    let support = 3.0 * filterscale;
+    (0..n_out)
+        .map(|xx| {
+            let center = (xx as f64 + 0.5) * scale;
+            let ss = 1.0 / filterscale;
+            let xmin = ((center - support + 0.5) as i64).max(0) as usize;
+            let xmax = ((center + support + 0.5) as i64).min(n_in as i64) as usize;
+            let taps = xmax.saturating_sub(xmin);
+            let mut k: Vec<f64> = (0..taps)
+                .map(|x| pil_lanczos((x as f64 + xmin as f64 - center + 0.5) * ss))
+                .collect();
+            let ww: f64 = k.iter().fold(0.0, |a, &b| a + b);
+            if ww != 0.0 {
+                for v in &mut k {
+                    *v /= ww;
+                }
+            }
+            let one = (1u32 << PIL_PRECISION_BITS) as f64;
+            let fixed = k
+                .iter()
+                .map(|&v| {
+                    if v < 0.0 {
+                        (-0.5 + v * one) as i32
+                    } else {
+                        (0.5 + v * one) as i32
+                    }
+                })
+                .collect();
+            (xmin, fixed)
+        })
+        .collect()
+}
+
+fn pil_clip8(acc: i32) -> u8 {
+    (acc >> PIL_PRECISION_BITS).clamp(0, 255) as u8
+}
+
+/// Pillow `Image.resize((w, h), Image.LANCZOS)` (= the removed
+/// `Image.ANTIALIAS` the released cars readers use) of an RGB picture, with
+/// Pillow's two passes (horizontal over the source rows the vertical pass
+/// needs, then vertical), double-precision coefficients rounded to 22-bit
+/// fixed point and integer accumulation (bit-exact with Pillow's C code,
+/// not its SIMD fork). A pass is skipped when its size is unchanged.
+pub fn resize_lanczos_pil(image: &Picture, out_hw: (usize, usize)) -> Result<Picture> {
+    let (oh, ow) = out_hw;
+    let (h, w) = (image.height, image.width);
+    if oh == 0 || ow == 0 || h == 0 || w == 0 || image.rgb.len() != 3 * h * w {
+        return Err(Error::invalid(
+            "lanczos resize",
+            format!("{h}x{w} picture ({} bytes) to {oh}x{ow}", image.rgb.len()),
+        ));
+    }
+    let half = 1i32 << (PIL_PRECISION_BITS - 1);
+    let cv = pil_coeffs(h, oh);
+    let (mut src, mut row0) = (image.rgb.clone(), 0usize);
+    if ow != w {
+        // Rows the vertical pass reads.
+        let first = cv[0].0;
+        let last = cv[oh - 1].0 + cv[oh - 1].1.len();
+        let ch = pil_coeffs(w, ow);
+        let rows = last - first;
+        let mut tmp = vec![0u8; rows * ow * 3];
+        tmp.par_chunks_mut(ow * 3).enumerate().for_each(|(r, out)| {
+            let line = &image.rgb[(r + first) * w * 3..(r + first + 1) * w * 3];
+            for (xx, (xmin, k)) in ch.iter().enumerate() {
+                let mut ss = [half; 3];
+                for (x, &kx) in k.iter().enumerate() {
+                    let p = &line[(xmin + x) * 3..(xmin + x) * 3 + 3];
+                    for c in 0..3 {
+                        ss[c] += p[c] as i32 * kx;
+                    }
+                }
+                for c in 0..3 {
+                    out[xx * 3 + c] = pil_clip8(ss[c]);
+                }
+            }
+        });
+        src = tmp;
+        row0 = first;
+    }
+    let cur_w = ow;
+    if oh == h {
+        // No vertical pass: the horizontal pass covered every row.
+        return Picture::new(ow, oh, src);
+    }
+    let mut out = vec![0u8; oh * cur_w * 3];
+    out.par_chunks_mut(cur_w * 3)
+        .enumerate()
+        .for_each(|(yy, o)| {
+            let (ymin, k) = &cv[yy];
+            for xx in 0..cur_w {
+                let mut ss = [half; 3];
+                for (y, &ky) in k.iter().enumerate() {
+                    let r = ymin + y - row0;
+                    let p = &src[(r * cur_w + xx) * 3..(r * cur_w + xx) * 3 + 3];
+                    for c in 0..3 {
+                        ss[c] += p[c] as i32 * ky;
+                    }
+                }
+                for c in 0..3 {
+                    o[xx * 3 + c] = pil_clip8(ss[c]);
+                }
+            }
+        });
+    Picture::new(cur_w, oh, out)
+}
+
+/// The released cars readers' first step: resize to width 300,
+/// `H = int(300 * h / w)`, with [`resize_lanczos_pil`].
+pub fn cars_resize(image: &Picture) -> Result<Picture> {
+    let w = crate::dataset::cars::RESIZED_WIDTH;
+    let h = ((w * image.height) as f64 / image.width.max(1) as f64) as usize;
+    resize_lanczos_pil(image, (h, w))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -495,6 +663,55 @@ mod tests {
         let k = [500.0f32, 400.0, 30.25, 20.5];
         let out = k_crop_resize_release_f32(k, [0.0, 0.0, 60.0, 40.0], (40.0, 60.0));
         assert_eq!(out, [500.0, 400.0, 29.75, 20.0]);
+    }
+
+    #[test]
+    fn fma32_equals_mul_add() {
+        // Random bit patterns over a wide exponent range, plus values of
+        // the preprocessing's kind (u8/255 and weights in [0, 1]).
+        let mut st = 0x1234_5678_9abc_def0u64;
+        let mut next = || {
+            st ^= st << 13;
+            st ^= st >> 7;
+            st ^= st << 17;
+            st
+        };
+        for i in 0..2_000_000u32 {
+            let r = next();
+            let (a, b, c) = if i % 2 == 0 {
+                let f = |x: u64| {
+                    f32::from_bits(
+                        ((x as u32) & 0x807f_ffff) | ((100 + (x >> 40) as u32 % 56) << 23),
+                    )
+                };
+                (f(r), f(r >> 7), f(r >> 13))
+            } else {
+                (
+                    (r % 256) as f32 / 255.0,
+                    ((r >> 8) % 100_000) as f32 / 100_000.0,
+                    ((r >> 30) % 256) as f32 / 255.0 * 0.37,
+                )
+            };
+            let want = a.mul_add(b, c);
+            assert_eq!(
+                fma32(a, b, c).to_bits(),
+                want.to_bits(),
+                "{a:e} {b:e} {c:e}"
+            );
+        }
+        // Halfway cases where one rounding differs from two.
+        let a = 1.0f32 + f32::EPSILON;
+        let b = 1.0f32 - f32::EPSILON / 2.0;
+        for c in [1e-9f32, -1e-9, 0.5, -2.0, 1e-30] {
+            assert_eq!(fma32(a, b, c).to_bits(), a.mul_add(b, c).to_bits());
+        }
+        // (1 + 2^-12)^2 + 2^-80: the f64 sum is an exact f32 halfway point
+        // (naive double rounding gives 1 + 2^-11, the fma 1 + 2^-11 + 2^-23).
+        let a = 1.0f32 + 2f32.powi(-12);
+        let c = 2f32.powi(-80);
+        let naive = ((a as f64) * (a as f64) + c as f64) as f32;
+        assert_ne!(naive.to_bits(), a.mul_add(a, c).to_bits());
+        assert_eq!(fma32(a, a, c).to_bits(), a.mul_add(a, c).to_bits());
     }
 
     #[test]

@@ -150,15 +150,28 @@ fn deterministic_across_thread_counts() {
         .iter()
         .find(|c| c.name == "a97x131_aspect_640x640_t1")
         .expect("case");
-    let base = run(c);
+    let generic = cs
+        .iter()
+        .find(|c| c.name == "b160x120_aspect_640x640_t4")
+        .expect("case");
+    let img = Picture::load(&dir().join("in_a97x131.png")).unwrap();
+    let all = || {
+        (
+            run(c),
+            run(generic),
+            focalpose::preprocess::cars_resize(&img).unwrap(),
+            focalpose::preprocess::resize_lanczos_pil(&img, (40, 64)).unwrap(),
+        )
+    };
+    let base = all();
     for n in [1, 2, 4] {
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(n)
             .build()
             .unwrap();
-        let o = pool.install(|| run(c));
+        let o = pool.install(all);
         assert_eq!(o, base, "threads {n}");
-        assert_eq!(o.k.fx.to_bits(), base.k.fx.to_bits());
+        assert_eq!(o.0.k.fx.to_bits(), base.0.k.fx.to_bits());
     }
 }
 
@@ -223,4 +236,83 @@ fn no_mask_and_identity() {
     assert_eq!(same.image, img);
     assert_eq!(same.k, k);
     assert_eq!(same.bbox, None);
+}
+
+#[test]
+fn mask_from_box_matches_release() {
+    let p = dir().join("cases.json");
+    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&p).unwrap()).unwrap();
+    let cases = v["mask_from_box"].as_array().expect("mask_from_box cases");
+    assert_eq!(cases.len(), 4);
+    for c in cases {
+        let b: Vec<f64> = c["box"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|x| x.as_f64().unwrap())
+            .collect();
+        let (h, w) = (
+            c["h"].as_u64().unwrap() as usize,
+            c["w"].as_u64().unwrap() as usize,
+        );
+        let want: Vec<u8> = c["mask"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|x| x.as_u64().unwrap() as u8)
+            .collect();
+        let bb = focalpose::BBox {
+            x1: b[0],
+            y1: b[1],
+            x2: b[2],
+            y2: b[3],
+        };
+        let got = focalpose::preprocess::mask_from_box(&bb, h, w).unwrap();
+        assert_eq!(got, want, "box {b:?}");
+    }
+    let bad = focalpose::BBox {
+        x1: f64::NAN,
+        y1: 0.0,
+        x2: 1.0,
+        y2: 1.0,
+    };
+    assert!(matches!(
+        focalpose::preprocess::mask_from_box(&bad, 4, 4),
+        Err(Error::NonFinite { .. })
+    ));
+}
+
+#[test]
+fn pil_lanczos_matches_pillow() {
+    let p = dir().join("cases.json");
+    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&p).unwrap()).unwrap();
+    let cases = v["pil_lanczos"].as_array().expect("pil_lanczos cases");
+    assert_eq!(cases.len(), 6);
+    for c in cases {
+        let img =
+            Picture::load(&dir().join(format!("in_{}.png", c["input"].as_str().unwrap()))).unwrap();
+        let hw = (
+            c["out_hw"][0].as_u64().unwrap() as usize,
+            c["out_hw"][1].as_u64().unwrap() as usize,
+        );
+        let want = Picture::load(&dir().join(c["file"].as_str().unwrap())).unwrap();
+        let got = if hw.1 == 300 {
+            focalpose::preprocess::cars_resize(&img).unwrap()
+        } else {
+            focalpose::preprocess::resize_lanczos_pil(&img, hw).unwrap()
+        };
+        assert_eq!((got.height, got.width), hw, "{c}");
+        let diff = got
+            .rgb
+            .iter()
+            .zip(&want.rgb)
+            .filter(|(a, b)| a != b)
+            .count();
+        assert_eq!(diff, 0, "{c}: {diff} u8 values differ from Pillow");
+    }
+    let img = Picture::new(2, 2, vec![0; 12]).unwrap();
+    assert!(matches!(
+        focalpose::preprocess::resize_lanczos_pil(&img, (0, 3)),
+        Err(Error::Invalid { .. })
+    ));
 }

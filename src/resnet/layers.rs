@@ -7,21 +7,30 @@
 //! A convolution is the GEMM `out[Cout, Ho*Wo] = W[Cout, Cin*k*k] *
 //! cols[Cin*k*k, Ho*Wo]` on faer: a 1x1 stride-1 conv uses the input itself
 //! as `cols` (no copy), a 1x1 stride-2 conv a subsampled copy, other convs
-//! an im2col built in chunks of output rows (at most [`IM2COL_LIMIT`]
+//! an im2col built in chunks of output rows (about [`IM2COL_LIMIT`]
 //! elements at once, so memory stays bounded for large inputs).
 //!
-//! Determinism (SPEC 0): faer's GEMM splits work over output blocks only,
-//! so its bits do not depend on the thread count (checked by the tests);
-//! every other loop is parallel over outputs with a sequential reduction.
-//! Chunk sizes depend only on the layer shapes, never on the thread count
-//! or the batch.
+//! Parallelism and determinism (SPEC 0): a convolution with enough output
+//! pixels is split into fixed column tiles ([`TILE_COLS`] pixels for 1x1,
+//! whole im2col chunks otherwise) whose boundaries depend only on the layer
+//! shape; each tile is one task (its own im2col chunk, kept in cache, then
+//! a sequential faer GEMM into its disjoint output columns). Smaller
+//! convolutions run one faer GEMM with faer's parallelism, which splits
+//! over output blocks only. Either way each output's reduction order is
+//! fixed, so the bits do not depend on the thread count (checked by the
+//! tests); every other loop is parallel over outputs with a sequential
+//! reduction, and nothing depends on the batch.
 
 use crate::Real;
 use rayon::prelude::*;
 use std::any::TypeId;
 
-/// Maximum number of elements of one im2col chunk.
-pub const IM2COL_LIMIT: usize = 1 << 22;
+/// Target number of elements of one im2col chunk (about 1 MiB in f32).
+pub const IM2COL_LIMIT: usize = 1 << 18;
+
+/// Minimum number of output columns (pixels) per im2col chunk; a chunk
+/// holds at most `max(IM2COL_LIMIT, kk * (IM2COL_MIN_COLS + wo))` elements.
+pub const IM2COL_MIN_COLS: usize = 512;
 
 /// BatchNorm epsilon (PyTorch default).
 pub const BN_EPS: f64 = 1e-5;
@@ -36,7 +45,11 @@ fn par() -> faer::Par {
     }
 }
 
-fn gemm_impl<T: faer::traits::ComplexField + Copy>(
+/// `C += A B` on faer. SAFETY (caller): `c` points to an `m x n` row-major
+/// block with row stride `ldc`, valid for writes, not aliased by `a`/`b`
+/// and not written concurrently by anyone else.
+#[allow(clippy::too_many_arguments)]
+unsafe fn gemm_impl<T: faer::traits::ComplexField + Copy>(
     m: usize,
     n: usize,
     k: usize,
@@ -44,24 +57,84 @@ fn gemm_impl<T: faer::traits::ComplexField + Copy>(
     lda: usize,
     b: &[T],
     ldb: usize,
-    c: &mut [T],
+    c: *mut T,
     ldc: usize,
+    par: faer::Par,
 ) {
     // Row-major C = A B is column-major C^T = B^T A^T (same memory).
     let bt = faer::MatRef::from_column_major_slice_with_stride(b, n, k, ldb);
     let at = faer::MatRef::from_column_major_slice_with_stride(a, k, m, lda);
-    let ct = faer::MatMut::from_column_major_slice_with_stride_mut(c, n, m, ldc);
+    let ct = unsafe { faer::MatMut::from_raw_parts_mut(c, n, m, 1isize, ldc as isize) };
     // Mat-vec shapes run sequentially: faer's threaded mat-vec splits the
     // reduction axis (SPEC 0).
     let par = if m == 1 || n == 1 {
         faer::Par::Seq
     } else {
-        par()
+        par
     };
-    faer::linalg::matmul::matmul(ct, faer::Accum::Replace, bt, at, T::one_impl(), par);
+    faer::linalg::matmul::matmul(ct, faer::Accum::Add, bt, at, T::one_impl(), par);
 }
 
-/// `c = a * b` with row-major operands: `a` is `m x k` (row stride `lda`),
+/// Raw-pointer GEMM dispatch for `f32`/`f64`. SAFETY: as [`gemm_impl`].
+#[allow(clippy::too_many_arguments)]
+unsafe fn gemm_raw<T: Real>(
+    m: usize,
+    n: usize,
+    k: usize,
+    a: &[T],
+    lda: usize,
+    b: &[T],
+    ldb: usize,
+    c: *mut T,
+    ldc: usize,
+    par: faer::Par,
+) {
+    if m == 0 || n == 0 {
+        return;
+    }
+    assert!(a.len() >= (m - 1) * lda + k && (k == 0 || b.len() >= (k - 1) * ldb + n));
+    if TypeId::of::<T>() == TypeId::of::<f32>() {
+        // SAFETY: T is f32 (same type, same layout).
+        unsafe {
+            let a = std::slice::from_raw_parts(a.as_ptr() as *const f32, a.len());
+            let b = std::slice::from_raw_parts(b.as_ptr() as *const f32, b.len());
+            gemm_impl::<f32>(m, n, k, a, lda, b, ldb, c as *mut f32, ldc, par);
+        }
+    } else if TypeId::of::<T>() == TypeId::of::<f64>() {
+        // SAFETY: T is f64 (same type, same layout).
+        unsafe {
+            let a = std::slice::from_raw_parts(a.as_ptr() as *const f64, a.len());
+            let b = std::slice::from_raw_parts(b.as_ptr() as *const f64, b.len());
+            gemm_impl::<f64>(m, n, k, a, lda, b, ldb, c as *mut f64, ldc, par);
+        }
+    } else {
+        unreachable!("Real is implemented for f32 and f64 only");
+    }
+}
+
+/// A raw output pointer shared by tasks that write disjoint blocks.
+#[derive(Clone, Copy)]
+struct SharedOut<T>(*mut T);
+// SAFETY: only used for disjoint writes (see ConvBn::forward).
+unsafe impl<T> Send for SharedOut<T> {}
+unsafe impl<T> Sync for SharedOut<T> {}
+
+impl<T> SharedOut<T> {
+    /// The pointer offset by `i` elements (within the same allocation).
+    fn at(&self, i: usize) -> *mut T {
+        // SAFETY: callers pass offsets inside the output buffer.
+        unsafe { self.0.add(i) }
+    }
+}
+
+/// Output columns per tile of a 1x1 convolution run as independent tasks.
+pub const TILE_COLS: usize = 1024;
+
+/// Minimum number of tiles for the task-parallel path; below it one GEMM
+/// uses faer's own (output-block) parallelism.
+pub const MIN_TASKS: usize = 4;
+
+/// `c += a * b` with row-major operands: `a` is `m x k` (row stride `lda`),
 /// `b` is `k x n` (row stride `ldb`), `c` is `m x n` (row stride `ldc`).
 /// Dispatches to faer for `f32`/`f64` (the only `Real` types).
 #[allow(clippy::too_many_arguments)]
@@ -79,29 +152,9 @@ pub fn gemm<T: Real>(
     if m == 0 || n == 0 {
         return;
     }
-    if TypeId::of::<T>() == TypeId::of::<f32>() {
-        // SAFETY: T is f32 (same type, same layout).
-        let (a, b, c) = unsafe {
-            (
-                std::slice::from_raw_parts(a.as_ptr() as *const f32, a.len()),
-                std::slice::from_raw_parts(b.as_ptr() as *const f32, b.len()),
-                std::slice::from_raw_parts_mut(c.as_mut_ptr() as *mut f32, c.len()),
-            )
-        };
-        gemm_impl::<f32>(m, n, k, a, lda, b, ldb, c, ldc);
-    } else if TypeId::of::<T>() == TypeId::of::<f64>() {
-        // SAFETY: T is f64 (same type, same layout).
-        let (a, b, c) = unsafe {
-            (
-                std::slice::from_raw_parts(a.as_ptr() as *const f64, a.len()),
-                std::slice::from_raw_parts(b.as_ptr() as *const f64, b.len()),
-                std::slice::from_raw_parts_mut(c.as_mut_ptr() as *mut f64, c.len()),
-            )
-        };
-        gemm_impl::<f64>(m, n, k, a, lda, b, ldb, c, ldc);
-    } else {
-        unreachable!("Real is implemented for f32 and f64 only");
-    }
+    assert!(c.len() >= (m - 1) * ldc + n, "gemm output too small");
+    // SAFETY: `c` is an exclusive borrow covering the m x n block.
+    unsafe { gemm_raw(m, n, k, a, lda, b, ldb, c.as_mut_ptr(), ldc, par()) }
 }
 
 /// A convolution (no bias in the checkpoint) followed by an eval-mode
@@ -190,56 +243,148 @@ impl<T: Real> ConvBn<T> {
         let (ho, wo) = self.out_size(h, w);
         let hw = ho * wo;
         let kk = self.cin * self.k * self.k;
+        // The output starts as the bias; the GEMM accumulates into it.
         let mut out = vec![T::zero(); self.cout * hw];
-        if self.k == 1 && self.stride == 1 && self.pad == 0 {
-            gemm(self.cout, hw, kk, &self.w, kk, x, h * w, &mut out, hw);
-        } else if self.k == 1 && self.pad == 0 {
-            let s = self.stride;
-            let mut sub = vec![T::zero(); self.cin * hw];
-            sub.par_chunks_mut(hw).enumerate().for_each(|(c, dst)| {
-                let src = &x[c * h * w..(c + 1) * h * w];
-                for oy in 0..ho {
-                    for ox in 0..wo {
-                        dst[oy * wo + ox] = src[oy * s * w + ox * s];
+        out.par_chunks_mut(hw)
+            .zip(self.b.par_iter())
+            .for_each(|(row, &b)| row.fill(b));
+        let optr = SharedOut(out.as_mut_ptr());
+        if self.k == 1 && self.pad == 0 {
+            let sub;
+            let src: &[T] = if self.stride == 1 {
+                x
+            } else {
+                let s = self.stride;
+                let mut v = vec![T::zero(); self.cin * hw];
+                v.par_chunks_mut(hw).enumerate().for_each(|(c, dst)| {
+                    let src = &x[c * h * w..(c + 1) * h * w];
+                    for oy in 0..ho {
+                        for ox in 0..wo {
+                            dst[oy * wo + ox] = src[oy * s * w + ox * s];
+                        }
                     }
-                }
-            });
-            gemm(self.cout, hw, kk, &self.w, kk, &sub, hw, &mut out, hw);
+                });
+                sub = v;
+                &sub
+            };
+            let ntasks = hw.div_ceil(TILE_COLS);
+            if ntasks >= MIN_TASKS {
+                // Fixed column tiles (shape-only), each a sequential GEMM.
+                (0..ntasks).into_par_iter().for_each(|t| {
+                    let c0 = t * TILE_COLS;
+                    let n = (hw - c0).min(TILE_COLS);
+                    // SAFETY: tile t writes only columns c0..c0+n of each
+                    // output row: disjoint from every other tile; `out` is
+                    // alive and not otherwise accessed during the loop.
+                    unsafe {
+                        gemm_raw(
+                            self.cout,
+                            n,
+                            kk,
+                            &self.w,
+                            kk,
+                            &src[c0..],
+                            hw,
+                            optr.at(c0),
+                            hw,
+                            faer::Par::Seq,
+                        )
+                    }
+                });
+            } else {
+                gemm(self.cout, hw, kk, &self.w, kk, src, hw, &mut out, hw);
+            }
         } else {
-            let rows_per_chunk = (IM2COL_LIMIT / (kk * wo)).clamp(1, ho);
-            let mut cols = vec![T::zero(); kk * rows_per_chunk * wo];
-            let mut r0 = 0;
-            while r0 < ho {
-                let r1 = (r0 + rows_per_chunk).min(ho);
-                let n = (r1 - r0) * wo;
-                self.im2col(x, h, w, wo, r0, r1, &mut cols[..kk * n]);
-                gemm(
-                    self.cout,
-                    n,
-                    kk,
-                    &self.w,
-                    kk,
-                    &cols[..kk * n],
-                    n,
-                    &mut out[r0 * wo..],
-                    hw,
-                );
-                r0 = r1;
+            // Chunks of about IM2COL_LIMIT elements (cache-sized), but at
+            // least IM2COL_MIN_COLS output columns so each GEMM stays large.
+            let rows_per_chunk = (IM2COL_LIMIT / (kk * wo))
+                .max(IM2COL_MIN_COLS.div_ceil(wo))
+                .clamp(1, ho);
+            let nchunks = ho.div_ceil(rows_per_chunk);
+            if nchunks >= MIN_TASKS {
+                // Each task builds its own im2col chunk (stays in cache) and
+                // runs a sequential GEMM into its columns.
+                (0..nchunks).into_par_iter().for_each(|t| {
+                    let r0 = t * rows_per_chunk;
+                    let r1 = (r0 + rows_per_chunk).min(ho);
+                    let n = (r1 - r0) * wo;
+                    let mut cols = vec![T::zero(); kk * n];
+                    self.im2col(x, h, w, wo, r0, r1, &mut cols, false);
+                    // SAFETY: task t writes only columns r0*wo..r1*wo of
+                    // each output row, disjoint from every other task.
+                    unsafe {
+                        gemm_raw(
+                            self.cout,
+                            n,
+                            kk,
+                            &self.w,
+                            kk,
+                            &cols,
+                            n,
+                            optr.at(r0 * wo),
+                            hw,
+                            faer::Par::Seq,
+                        )
+                    }
+                });
+            } else {
+                let mut cols = vec![T::zero(); kk * rows_per_chunk * wo];
+                let mut r0 = 0;
+                while r0 < ho {
+                    let r1 = (r0 + rows_per_chunk).min(ho);
+                    let n = (r1 - r0) * wo;
+                    self.im2col(x, h, w, wo, r0, r1, &mut cols[..kk * n], true);
+                    gemm(
+                        self.cout,
+                        n,
+                        kk,
+                        &self.w,
+                        kk,
+                        &cols[..kk * n],
+                        n,
+                        &mut out[r0 * wo..],
+                        hw,
+                    );
+                    r0 = r1;
+                }
             }
         }
-        epilogue(&mut out, hw, &self.b, residual, relu);
+        if residual.is_some() || relu {
+            epilogue(&mut out, hw, residual, relu);
+        }
         (out, ho, wo)
     }
 
     /// im2col of output rows `r0..r1` into `cols` (`kk x (r1-r0)*wo`).
     #[allow(clippy::too_many_arguments)]
-    fn im2col(&self, x: &[T], h: usize, w: usize, wo: usize, r0: usize, r1: usize, cols: &mut [T]) {
+    fn im2col(
+        &self,
+        x: &[T],
+        h: usize,
+        w: usize,
+        wo: usize,
+        r0: usize,
+        r1: usize,
+        cols: &mut [T],
+        parallel: bool,
+    ) {
         let n = (r1 - r0) * wo;
         let (k, s, p) = (self.k, self.stride, self.pad);
-        cols.par_chunks_mut(n).enumerate().for_each(|(r, dst)| {
+        // Valid output columns for kernel column kx: 0 <= ox*s + kx - p < w.
+        let col_range = |kx: usize| -> (usize, usize) {
+            let lo = if p > kx { (p - kx).div_ceil(s) } else { 0 };
+            let hi = if w + p > kx {
+                ((w - 1 + p - kx) / s + 1).min(wo)
+            } else {
+                0
+            };
+            (lo.min(wo), hi.max(lo.min(wo)))
+        };
+        let fill = |(r, dst): (usize, &mut [T])| {
             let ci = r / (k * k);
             let ky = (r / k) % k;
             let kx = r % k;
+            let (lo, hi) = col_range(kx);
             let src = &x[ci * h * w..(ci + 1) * h * w];
             for oy in r0..r1 {
                 let row = &mut dst[(oy - r0) * wo..(oy - r0 + 1) * wo];
@@ -249,40 +394,43 @@ impl<T: Real> ConvBn<T> {
                     continue;
                 }
                 let srow = &src[iy as usize * w..(iy as usize + 1) * w];
-                for (ox, d) in row.iter_mut().enumerate() {
-                    let ix = (ox * s + kx) as isize - p as isize;
-                    *d = if ix < 0 || ix >= w as isize {
-                        T::zero()
+                row[..lo].fill(T::zero());
+                row[hi..].fill(T::zero());
+                if hi > lo {
+                    let x0 = lo * s + kx - p;
+                    if s == 1 {
+                        row[lo..hi].copy_from_slice(&srow[x0..x0 + (hi - lo)]);
                     } else {
-                        srow[ix as usize]
-                    };
+                        for (d, &v) in row[lo..hi].iter_mut().zip(srow[x0..].iter().step_by(s)) {
+                            *d = v;
+                        }
+                    }
                 }
             }
-        });
+        };
+        if parallel {
+            cols.par_chunks_mut(n).enumerate().for_each(fill);
+        } else {
+            cols.chunks_mut(n).enumerate().for_each(fill);
+        }
     }
 }
 
-/// `out[c, :] = relu?(out[c, :] + b[c] (+ residual[c, :]))`, parallel over
+/// `out[c, :] = relu?(out[c, :] (+ residual[c, :]))`, parallel over
 /// channels.
-fn epilogue<T: Real>(out: &mut [T], hw: usize, b: &[T], residual: Option<&[T]>, relu: bool) {
+fn epilogue<T: Real>(out: &mut [T], hw: usize, residual: Option<&[T]>, relu: bool) {
     out.par_chunks_mut(hw).enumerate().for_each(|(c, row)| {
-        let bc = b[c];
-        match residual {
-            Some(res) => {
-                let r = &res[c * hw..(c + 1) * hw];
-                for (v, &rv) in row.iter_mut().zip(r) {
-                    *v = (*v + bc) + rv;
-                }
-            }
-            None => {
-                for v in row.iter_mut() {
-                    *v += bc;
-                }
+        if let Some(res) = residual {
+            let r = &res[c * hw..(c + 1) * hw];
+            for (v, &rv) in row.iter_mut().zip(r) {
+                *v += rv;
             }
         }
         if relu {
             for v in row.iter_mut() {
-                if !(*v > T::zero()) {
+                // NaN propagates (as in torch.relu); validated inputs never
+                // produce one, and the outputs are checked finite.
+                if *v < T::zero() {
                     *v = T::zero();
                 }
             }
@@ -407,5 +555,69 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn conv_matches_naive_for_kernels_strides_paddings() {
+        for &(cin, cout, k, st, pd, h, w) in &[
+            (3, 5, 7, 2, 3, 13, 10),
+            (4, 3, 3, 1, 1, 7, 9),
+            (4, 3, 3, 2, 1, 8, 5),
+            (2, 2, 1, 2, 0, 7, 6),
+            (2, 3, 1, 1, 0, 4, 4),
+            (1, 1, 5, 3, 2, 2, 11),
+        ] {
+            let wts: Vec<f32> = (0..cout * cin * k * k)
+                .map(|i| ((i * 37 % 17) as f32) / 8.0 - 1.0)
+                .collect();
+            let ones = vec![1.0f32; cout];
+            let zeros = vec![0.0f32; cout];
+            // var = 1 - eps makes the BN scale exactly 1 in f64 up to rounding.
+            let conv =
+                ConvBn::<f64>::fold(cin, cout, k, st, pd, &wts, &ones, &zeros, &zeros, &ones);
+            let x: Vec<f64> = (0..cin * h * w)
+                .map(|i| ((i * 13 % 7) as f64) - 3.0)
+                .collect();
+            let (y, ho, wo) = conv.forward(&x, h, w, None, false);
+            let g = 1.0 / (1.0f64 + BN_EPS).sqrt();
+            for co in 0..cout {
+                for oy in 0..ho {
+                    for ox in 0..wo {
+                        let mut acc = 0.0f64;
+                        for ci in 0..cin {
+                            for ky in 0..k {
+                                for kx in 0..k {
+                                    let iy = (oy * st + ky) as isize - pd as isize;
+                                    let ix = (ox * st + kx) as isize - pd as isize;
+                                    if iy >= 0 && ix >= 0 && (iy as usize) < h && (ix as usize) < w
+                                    {
+                                        acc += wts[((co * cin + ci) * k + ky) * k + kx] as f64
+                                            * g
+                                            * x[(ci * h + iy as usize) * w + ix as usize];
+                                    }
+                                }
+                            }
+                        }
+                        let got = y[(co * ho + oy) * wo + ox];
+                        assert!(
+                            (got - acc).abs() < 1e-12,
+                            "k{k} s{st} p{pd}: {got} vs {acc}"
+                        );
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn maxpool_padding_never_wins() {
+        // All-negative input: a zero pad would win if it were compared.
+        let x: Vec<f32> = (0..2 * 5 * 4).map(|i| -1.0 - i as f32).collect();
+        let (y, ho, wo) = maxpool3s2(&x, 2, 5, 4);
+        assert_eq!((ho, wo), (3, 2));
+        assert!(y.iter().all(|&v| v < 0.0));
+        assert_eq!(y[0], -1.0);
+        // Channel 0, output (2, 1): window rows 3..5, cols 1..4; max at (3, 1).
+        assert_eq!(y[5], -(1.0 + 13.0));
     }
 }
