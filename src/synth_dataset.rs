@@ -19,6 +19,7 @@ use std::sync::Arc;
 use rayon::prelude::*;
 use serde_json::{json, Value};
 
+use crate::dataset::synth::{sample_scene, Rng, SynthKind};
 use crate::geometry::mat_mul;
 use crate::mesh::{LoadOptions, Mesh};
 use crate::picture::Picture;
@@ -110,6 +111,19 @@ fn copy_mesh_files(m: &SynthMesh, dest: &Path) -> Result<()> {
 /// parallel; files and JSON are identical for any thread count. Errors: an
 /// unknown class, a missing mesh, a scene whose object is not visible.
 pub fn write_pix3d(meshes: &[SynthMesh], scenes: &[Scene], out: &Path) -> Result<PathBuf> {
+    let indexed: Vec<(usize, Scene)> = scenes.iter().cloned().enumerate().collect();
+    write_pix3d_indexed(meshes, &indexed, out)
+}
+
+/// [`write_pix3d`] for scenes with their global index (file names use it,
+/// so the shards of [`sample_scenes`] write disjoint files, and the
+/// shards' `pix3d.json` entries, concatenated in index order, are the
+/// single run's).
+pub fn write_pix3d_indexed(
+    meshes: &[SynthMesh],
+    scenes: &[(usize, Scene)],
+    out: &Path,
+) -> Result<PathBuf> {
     if scenes.is_empty() {
         return Err(Error::invalid("synth", "no scenes"));
     }
@@ -132,8 +146,8 @@ pub fn write_pix3d(meshes: &[SynthMesh], scenes: &[Scene], out: &Path) -> Result
     }
     let entries: Vec<Value> = scenes
         .par_iter()
-        .enumerate()
         .map(|(i, s)| -> Result<Value> {
+            let i = *i;
             let m = meshes.get(s.mesh).ok_or_else(|| {
                 Error::invalid(format!("synth scene {i}"), format!("mesh index {}", s.mesh))
             })?;
@@ -217,4 +231,82 @@ pub fn write_demo_dataset(out: &Path, n: usize) -> Result<PathBuf> {
         name: "toy_chair".into(),
     }];
     write_pix3d(&meshes, &demo_scenes(n), out)
+}
+
+/// The SPEC 8 training kind of a Pix3D class (chair has its own distance
+/// interval).
+pub fn synth_kind(category: &str) -> SynthKind {
+    if category == "chair" {
+        SynthKind::Pix3dChair
+    } else {
+        SynthKind::Pix3d
+    }
+}
+
+/// Seeded SPEC 8 scenes (the samplers of [`crate::dataset::synth`]): scene
+/// `i` uses mesh `i mod meshes.len()` and its own generator
+/// `Rng::new(seed + i * 0x9E3779B97F4A7C15)`, redrawing (up to 1000 times)
+/// until every mesh vertex projects inside the image with positive depth
+/// (the release's "object fully inside the image"). With a shard `K/N`
+/// only the scenes `i mod N == K` are drawn: identical to the same scenes
+/// of a full run.
+pub fn sample_scenes(
+    meshes: &[SynthMesh],
+    n: usize,
+    seed: u64,
+    shard: Option<(usize, usize)>,
+) -> Result<Vec<(usize, Scene)>> {
+    if meshes.is_empty() {
+        return Err(Error::invalid("synth", "no meshes"));
+    }
+    let mut verts = Vec::new();
+    for m in meshes {
+        if !m.obj.exists() {
+            return Err(Error::Missing {
+                what: format!("synth mesh {}", m.obj.display()),
+            });
+        }
+        verts.push(
+            Mesh::load_obj(&m.obj, &LoadOptions::default())?
+                .vertices()
+                .to_vec(),
+        );
+    }
+    let idx = crate::eval::shard_indices(n, shard)?;
+    idx.into_iter()
+        .map(|i| {
+            let mi = i % meshes.len();
+            let kind = synth_kind(&meshes[mi].category);
+            let mut rng =
+                Rng::new(seed.wrapping_add((i as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15)));
+            for _ in 0..1000 {
+                let sc = sample_scene(&mut rng, kind);
+                let (h, w) = sc.image_hw;
+                let inside = verts[mi].iter().all(|p| {
+                    let c = sc.tco.transform(p);
+                    if !(c[2] > 0.0) {
+                        return false;
+                    }
+                    let u = sc.k.fx * c[0] / c[2] + sc.k.cx;
+                    let v = sc.k.fy * c[1] / c[2] + sc.k.cy;
+                    u >= 0.0 && v >= 0.0 && u < w as f64 && v < h as f64
+                });
+                if inside {
+                    return Ok((
+                        i,
+                        Scene {
+                            mesh: mi,
+                            pose: sc.tco,
+                            k: sc.k,
+                            image_hw: sc.image_hw,
+                        },
+                    ));
+                }
+            }
+            Err(Error::invalid(
+                format!("synth scene {i}"),
+                "no scene with the object inside the image in 1000 draws",
+            ))
+        })
+        .collect()
 }

@@ -12,6 +12,7 @@ mod eval;
 mod forward;
 mod render;
 mod run;
+mod synth;
 
 /// FocalPose reference implementation: deterministic CPU oracle.
 #[derive(Debug, Parser)]
@@ -36,6 +37,8 @@ pub enum Command {
     Forward(forward::ForwardArgs),
     /// Evaluate on a dataset or a predictions file; tables, plots, shard merge.
     Eval(eval::EvalArgs),
+    /// Render a seeded synthetic Pix3D-format dataset (SPEC 8).
+    Synth(synth::SynthArgs),
 }
 
 /// Parse the arguments, run, and return the exit status.
@@ -55,6 +58,7 @@ pub fn main() -> i32 {
         Command::Render(a) => return render::run(&a),
         Command::Forward(a) => forward::run(&a).map(|()| 0),
         Command::Eval(a) => eval::run(a),
+        Command::Synth(a) => synth::run(a),
     };
     match result {
         Ok(code) => code,
