@@ -8,9 +8,11 @@ use clap::{Parser, Subcommand};
 mod args;
 mod compare;
 mod demo;
+mod eval;
 mod forward;
 mod render;
 mod run;
+mod synth;
 
 /// FocalPose reference implementation: deterministic CPU oracle.
 #[derive(Debug, Parser)]
@@ -33,6 +35,10 @@ pub enum Command {
     Render(render::RenderArgs),
     /// Run the FocalPose network on an input tensor (SPEC 3).
     Forward(forward::ForwardArgs),
+    /// Evaluate on a dataset or a predictions file; tables, plots, shard merge.
+    Eval(eval::EvalArgs),
+    /// Render a seeded synthetic Pix3D-format dataset (SPEC 8).
+    Synth(synth::SynthArgs),
 }
 
 /// Parse the arguments, run, and return the exit status.
@@ -51,6 +57,8 @@ pub fn main() -> i32 {
         Command::Compare(a) => compare::run(a),
         Command::Render(a) => return render::run(&a),
         Command::Forward(a) => forward::run(&a).map(|()| 0),
+        Command::Eval(a) => eval::run(a),
+        Command::Synth(a) => synth::run(a),
     };
     match result {
         Ok(code) => code,
