@@ -63,7 +63,9 @@ pub struct EvalArgs {
     /// Merge these shard output directories (recomputes the table).
     #[arg(long, num_args = 1..)]
     pub merge: Vec<PathBuf>,
-    /// Embedded default: a synthetic dataset of N images of the demo chair.
+    /// Embedded default (also when no dataset is given, with 8 images): a
+    /// synthetic dataset of N images of the demo chair, written under
+    /// OUT/demo_dataset.
     #[arg(long)]
     pub demo: Option<usize>,
     /// Write SVG plots into OUT/plots.
@@ -77,8 +79,15 @@ pub struct EvalArgs {
     pub out: PathBuf,
 }
 
+/// Images of the embedded default (no dataset given).
+pub const DEFAULT_DEMO_IMAGES: usize = 8;
+
 fn load_dataset(a: &EvalArgs) -> Result<(Dataset, MeshLocator, DsKind)> {
-    if let Some(n) = a.demo {
+    let demo = match (a.demo, &a.pix3d, &a.cars) {
+        (None, None, None) => Some(DEFAULT_DEMO_IMAGES),
+        (d, _, _) => d,
+    };
+    if let Some(n) = demo {
         let root = a.out.join("demo_dataset");
         let json = crate::synth_dataset::write_demo_dataset(&root, n)?;
         let ds = pix3d::load(&root, &json, &[], None)?;
@@ -112,7 +121,7 @@ fn load_dataset(a: &EvalArgs) -> Result<(Dataset, MeshLocator, DsKind)> {
         }
         _ => Err(Error::invalid(
             "eval",
-            "give exactly one of --pix3d ROOT, --cars ANNOTATIONS, --demo N, or --merge DIRS",
+            "give one of --pix3d ROOT, --cars ANNOTATIONS, --demo N (the default), or --merge DIRS",
         )),
     }
 }
