@@ -277,3 +277,48 @@ fn synthetic_dataset_is_deterministic() {
     let _ = std::fs::remove_dir_all(&a);
     let _ = std::fs::remove_dir_all(&b);
 }
+
+#[test]
+fn cli_network_predictor_reports_failures_per_image() {
+    // Untrained reduced-width weights (golden/resnet) give large updates:
+    // the pipeline rejects the pose (negative depth) and each image is
+    // reported with its id; exit status 1, failures.csv lists them.
+    let w = Path::new(env!("CARGO_MANIFEST_DIR")).join("golden/resnet/r50_div16.pth.tar");
+    let out = tmp("cli_network");
+    let o = Command::new(env!("CARGO_BIN_EXE_focalpose"))
+        .args(["eval", "--quiet", "--demo", "2", "--predictor", "network"])
+        .arg("--coarse")
+        .arg(&w)
+        .arg("--refiner")
+        .arg(&w)
+        .args([
+            "--width-divisor",
+            "16",
+            "--iterations",
+            "1",
+            "--net-size",
+            "60x80",
+        ])
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("img/chair/0000.png") && err.contains("img/chair/0001.png"),
+        "{err}"
+    );
+    let f = std::fs::read_to_string(out.join("failures.csv")).unwrap();
+    assert_eq!(f.lines().count(), 3, "{f}");
+    // Missing weights: bad input, exit 2.
+    let o = Command::new(env!("CARGO_BIN_EXE_focalpose"))
+        .args(["eval", "--quiet", "--demo", "1", "--predictor", "network"])
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--coarse"));
+    let _ = std::fs::remove_dir_all(&out);
+}

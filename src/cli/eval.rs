@@ -39,7 +39,20 @@ pub struct EvalArgs {
     /// Score this predictions file (JSON lines) instead of running.
     #[arg(long)]
     pub predictions: Option<PathBuf>,
-    /// Predictor of a pipeline run: oracle or noisy.
+    /// Coarse network weights (with --predictor network).
+    #[arg(long)]
+    pub coarse: Option<PathBuf>,
+    /// Refiner network weights (with --predictor network).
+    #[arg(long)]
+    pub refiner: Option<PathBuf>,
+    /// Network layout of the weights.
+    #[arg(long, value_enum, default_value = "resnet50")]
+    pub arch: super::run::Arch,
+    /// Width divisor of a reduced-width network.
+    #[arg(long, default_value_t = 1)]
+    pub width_divisor: usize,
+    /// Predictor of a pipeline run: oracle, noisy, or network (float32,
+    /// like the released code).
     #[arg(long, default_value = "oracle")]
     pub predictor: String,
     /// Noise std of the noisy predictor.
@@ -181,6 +194,32 @@ pub fn run(a: EvalArgs) -> Result<i32> {
             config.net_h = h;
             config.net_w = w;
         }
+        if a.predictor == "network" {
+            let need = |p: &Option<PathBuf>, f: &str| {
+                p.clone()
+                    .ok_or_else(|| Error::invalid(f, "needed with --predictor network"))
+            };
+            let net_cfg = a.arch.config(a.width_divisor);
+            let coarse = super::run::load_net::<f32>(&net_cfg, &need(&a.coarse, "--coarse")?)?;
+            let refiner = super::run::load_net::<f32>(&net_cfg, &need(&a.refiner, "--refiner")?)?;
+            let make = move || -> Box<dyn crate::pipeline::Predictor<f32>> {
+                Box::new(crate::pipeline::NetworkPredictor {
+                    coarse: coarse.clone(),
+                    refiner: refiner.clone(),
+                })
+            };
+            let res = run_dataset::<f32>(
+                &ds,
+                &meshes,
+                &RunOptions {
+                    config,
+                    predictor: PredictorChoice::Custom(std::sync::Arc::new(make)),
+                    shard,
+                    progress: !a.quiet,
+                },
+            )?;
+            return finish(&a, &res, shard, ds.samples.len());
+        }
         let predictor = match a.predictor.as_str() {
             "oracle" => PredictorChoice::Oracle,
             "noisy" => {
@@ -195,7 +234,7 @@ pub fn run(a: EvalArgs) -> Result<i32> {
             p => {
                 return Err(Error::invalid(
                     "--predictor",
-                    format!("'{p}' (oracle or noisy)"),
+                    format!("'{p}' (oracle, noisy or network)"),
                 ))
             }
         };
