@@ -264,3 +264,25 @@ fn unknown_id_missing_mesh_empty_dataset() {
     assert!(parse_shard("x").is_err());
     assert_eq!(parse_shard("1/4").unwrap(), (1, 4));
 }
+
+#[test]
+fn accuracy_curves_match_golden() {
+    let res = score(None);
+    let c = &expected()["curves"];
+    let f = |k: &str| -> Vec<f64> {
+        c[k].as_array()
+            .unwrap()
+            .iter()
+            .map(|x| x.as_f64().unwrap())
+            .collect()
+    };
+    let ep: Vec<f64> = res.images.iter().map(|r| r.errors.e_p).collect();
+    let er: Vec<f64> = res.images.iter().map(|r| r.errors.e_r).collect();
+    assert_eq!(accuracy_curve(&ep, &f("thresholds_p")), f("acc_p"));
+    assert_eq!(accuracy_curve(&er, &f("thresholds_r")), f("acc_r"));
+    // Non-trivial: both curves rise over their range.
+    for k in ["acc_p", "acc_r"] {
+        let v = f(k);
+        assert!(v[0] < 0.2 && *v.last().unwrap() > 0.6, "{k} {v:?}");
+    }
+}

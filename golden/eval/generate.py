@@ -164,8 +164,16 @@ def main():
     for k in keys:
         mean[k] = float(np.mean([r[k] for r in rows[:3]]))
     rows.append(mean)
+    # Accuracy-versus-threshold curves (Fig. 10): np.mean(e <= t).
+    th_p = [0.005 * i for i in range(101)]
+    th_r = [np.radians(1.0 * i) for i in range(91)]
+    curves = dict(
+        thresholds_p=th_p, acc_p=[float(np.mean(np.array([r["e_p"] for r in expected]) <= t)) for t in th_p],
+        thresholds_r=[float(t) for t in th_r],
+        acc_r=[float(np.mean(np.array([r["e_r"] for r in expected]) <= t)) for t in th_r],
+    )
     with open(os.path.join(HERE, "expected.json"), "w") as f:
-        json.dump(dict(images=expected, missing=missing_id, raw=raw, rows=rows), f, indent=1)
+        json.dump(dict(images=expected, missing=missing_id, raw=raw, rows=rows, curves=curves), f, indent=1)
     print("acc", {k: raw["all"][k] for k in ["acc_r", "acc_p", "acc_d"]})
 
 
