@@ -286,3 +286,35 @@ fn accuracy_curves_match_golden() {
         assert!(v[0] < 0.2 && *v.last().unwrap() > 0.6, "{k} {v:?}");
     }
 }
+
+#[test]
+fn cars_dataset_with_a_mesh_directory() {
+    // The cars reader on its committed fixture; meshes from a directory of
+    // <model_id>.obj. Predictions equal to the ground truth score zero.
+    let ann = Path::new(env!("CARGO_MANIFEST_DIR")).join("golden/datasets/cars_mini.jsonl");
+    let ds = focalpose::dataset::cars::load(Path::new("."), &ann, "stanfordcars3d").unwrap();
+    let dir = std::env::temp_dir().join(format!("focalpose_cars_meshes_{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let obj = root().join("model/bed/TOY_BED_0/model.obj");
+    for s in &ds.samples {
+        std::fs::copy(&obj, dir.join(format!("{}.obj", s.mesh_id))).unwrap();
+    }
+    let preds: Vec<PredictionEntry> = ds
+        .samples
+        .iter()
+        .map(|s| PredictionEntry {
+            id: s.id.clone(),
+            pose: s.pose,
+            k: s.k,
+            bbox: s.bbox,
+        })
+        .collect();
+    let meshes = MeshCache::load(&ds.root, &ds.samples, &MeshLocator::Dir(dir.clone()));
+    let res = score_predictions(&ds, &preds, &meshes, None, false).unwrap();
+    assert!(res.failures.is_empty(), "{:?}", res.failures);
+    let t = table(&res).unwrap();
+    let a = &t.raw.last().unwrap().1;
+    assert_eq!((a.acc_r, a.acc_p, a.acc_d), (1.0, 1.0, 1.0));
+    assert!(a.median_e_r < 1e-7 && a.median_e_t == 0.0 && a.median_e_p == 0.0);
+    let _ = std::fs::remove_dir_all(&dir);
+}
