@@ -147,6 +147,12 @@ pub fn parse_predictions(text: &str, file: &str) -> Result<Vec<PredictionEntry>>
             return Err(Error::invalid(at("TCO"), "last row must be [0, 0, 0, 1]"));
         }
         let km = json_matrix(get("K")?, 3, 3, &at("K"))?;
+        if km[2] != [0.0, 0.0, 1.0] || km[0][1] != 0.0 || km[1][0] != 0.0 {
+            return Err(Error::invalid(
+                at("K"),
+                "expected [[fx, 0, cx], [0, fy, cy], [0, 0, 1]]",
+            ));
+        }
         let k = Intrinsics::new(km[0][0], km[1][1], km[0][2], km[1][2]);
         let b = json_matrix(&Value::Array(vec![get("box")?.clone()]), 1, 4, &at("box"))?;
         let b = &b[0];

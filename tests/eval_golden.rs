@@ -215,6 +215,13 @@ fn bad_predictions_name_the_entry() {
         .unwrap_err()
         .to_string();
     assert!(e.contains("'TCO'"), "{e}");
+    // A K that is not a pinhole matrix.
+    let mut v: Value = serde_json::from_str(first).unwrap();
+    v["K"][2][2] = serde_json::json!(2.0);
+    let e = parse_predictions(&v.to_string(), "p.jsonl")
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("'K'"), "{e}");
     // Duplicate id, empty file.
     let e = parse_predictions(&format!("{first}\n{first}\n"), "p.jsonl")
         .unwrap_err()
