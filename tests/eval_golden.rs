@@ -215,6 +215,13 @@ fn bad_predictions_name_the_entry() {
         .unwrap_err()
         .to_string();
     assert!(e.contains("'TCO'"), "{e}");
+    // A K that is not a pinhole matrix.
+    let mut v: Value = serde_json::from_str(first).unwrap();
+    v["K"][2][2] = serde_json::json!(2.0);
+    let e = parse_predictions(&v.to_string(), "p.jsonl")
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("'K'"), "{e}");
     // Duplicate id, empty file.
     let e = parse_predictions(&format!("{first}\n{first}\n"), "p.jsonl")
         .unwrap_err()
@@ -263,4 +270,58 @@ fn unknown_id_missing_mesh_empty_dataset() {
     assert!(parse_shard("3/3").is_err());
     assert!(parse_shard("x").is_err());
     assert_eq!(parse_shard("1/4").unwrap(), (1, 4));
+}
+
+#[test]
+fn accuracy_curves_match_golden() {
+    let res = score(None);
+    let c = &expected()["curves"];
+    let f = |k: &str| -> Vec<f64> {
+        c[k].as_array()
+            .unwrap()
+            .iter()
+            .map(|x| x.as_f64().unwrap())
+            .collect()
+    };
+    let ep: Vec<f64> = res.images.iter().map(|r| r.errors.e_p).collect();
+    let er: Vec<f64> = res.images.iter().map(|r| r.errors.e_r).collect();
+    assert_eq!(accuracy_curve(&ep, &f("thresholds_p")), f("acc_p"));
+    assert_eq!(accuracy_curve(&er, &f("thresholds_r")), f("acc_r"));
+    // Non-trivial: both curves rise over their range.
+    for k in ["acc_p", "acc_r"] {
+        let v = f(k);
+        assert!(v[0] < 0.2 && *v.last().unwrap() > 0.6, "{k} {v:?}");
+    }
+}
+
+#[test]
+fn cars_dataset_with_a_mesh_directory() {
+    // The cars reader on its committed fixture; meshes from a directory of
+    // <model_id>.obj. Predictions equal to the ground truth score zero.
+    let ann = Path::new(env!("CARGO_MANIFEST_DIR")).join("golden/datasets/cars_mini.jsonl");
+    let ds = focalpose::dataset::cars::load(Path::new("."), &ann, "stanfordcars3d").unwrap();
+    let dir = std::env::temp_dir().join(format!("focalpose_cars_meshes_{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let obj = root().join("model/bed/TOY_BED_0/model.obj");
+    for s in &ds.samples {
+        std::fs::copy(&obj, dir.join(format!("{}.obj", s.mesh_id))).unwrap();
+    }
+    let preds: Vec<PredictionEntry> = ds
+        .samples
+        .iter()
+        .map(|s| PredictionEntry {
+            id: s.id.clone(),
+            pose: s.pose,
+            k: s.k,
+            bbox: s.bbox,
+        })
+        .collect();
+    let meshes = MeshCache::load(&ds.root, &ds.samples, &MeshLocator::Dir(dir.clone()));
+    let res = score_predictions(&ds, &preds, &meshes, None, false).unwrap();
+    assert!(res.failures.is_empty(), "{:?}", res.failures);
+    let t = table(&res).unwrap();
+    let a = &t.raw.last().unwrap().1;
+    assert_eq!((a.acc_r, a.acc_p, a.acc_d), (1.0, 1.0, 1.0));
+    assert!(a.median_e_r < 1e-7 && a.median_e_t == 0.0 && a.median_e_p == 0.0);
+    let _ = std::fs::remove_dir_all(&dir);
 }
