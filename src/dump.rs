@@ -248,6 +248,16 @@ impl Dump {
 
     /// Parse safetensors bytes; `source` names the input in errors.
     pub fn from_bytes(bytes: &[u8], source: &str) -> Result<Self> {
+        Self::from_bytes_limited(bytes, source, crate::limits::Limits::global())
+    }
+
+    /// [`Dump::from_bytes`] with each tensor's element count bounded by
+    /// `limits.max_tensor_elements` (checked from the header).
+    pub fn from_bytes_limited(
+        bytes: &[u8],
+        source: &str,
+        limits: &crate::limits::Limits,
+    ) -> Result<Self> {
         let st = safetensors::SafeTensors::deserialize(bytes)
             .map_err(|e| Error::format(source, format!("not a valid safetensors file: {e}")))?;
         let (_, header) = safetensors::SafeTensors::read_metadata(bytes)
@@ -268,20 +278,23 @@ impl Dump {
         }
         // Pipeline order from the metadata; names it does not list follow,
         // sorted.
+        // (Sets keep this linear: a hostile header may list millions of
+        // names.)
+        let present: std::collections::HashSet<&str> = st.names().into_iter().collect();
         let mut names: Vec<String> = Vec::new();
+        let mut seen: std::collections::HashSet<&str> = std::collections::HashSet::new();
         if let Some(Value::Array(order)) = meta.get("order") {
             for v in order {
                 if let Value::String(s) = v {
-                    if st.tensor(s).is_ok() && !names.contains(s) {
+                    if present.contains(s.as_str()) && seen.insert(s.as_str()) {
                         names.push(s.clone());
                     }
                 }
             }
         }
-        let mut rest: Vec<String> = st
-            .names()
-            .into_iter()
-            .filter(|n| !names.iter().any(|m| m == *n))
+        let mut rest: Vec<String> = present
+            .iter()
+            .filter(|n| !seen.contains(*n))
             .map(|s| s.to_string())
             .collect();
         rest.sort();
@@ -292,6 +305,16 @@ impl Dump {
             let view: TensorView = st
                 .tensor(&name)
                 .map_err(|e| Error::format(source, format!("tensor {name}: {e}")))?;
+            let numel = view
+                .shape()
+                .iter()
+                .try_fold(1u64, |a, &d| a.checked_mul(d as u64))
+                .unwrap_or(u64::MAX);
+            crate::limits::Limits::check(
+                format!("{source}: elements of tensor {name}"),
+                limits.max_tensor_elements,
+                numel,
+            )?;
             let raw = view.data();
             let data = match view.dtype() {
                 Dtype::F32 => DumpData::F32(
@@ -328,8 +351,9 @@ impl Dump {
 
     /// Read a dump file.
     pub fn read(path: &Path) -> Result<Self> {
-        let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
-        Self::from_bytes(&bytes, &path.display().to_string())
+        let l = crate::limits::Limits::global();
+        let bytes = crate::resnet::weights::read_file_bounded_by(path, l.max_file_bytes)?;
+        Self::from_bytes_limited(&bytes, &path.display().to_string(), l)
     }
 }
 

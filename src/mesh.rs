@@ -10,7 +10,9 @@ use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
+use crate::limits::Limits;
 use crate::render::Renderer;
+use crate::resnet::weights::read_file_bounded_by;
 use crate::{Error, Result};
 
 /// A decoded RGB texture (no sRGB conversion: texels are used as `u8 / 255`).
@@ -93,12 +95,14 @@ pub struct LoadOptions {
 }
 
 impl Default for LoadOptions {
-    /// No fallback, 20 M triangles, 64 M texels.
+    /// No fallback; triangle and texel limits from [`Limits::global`]
+    /// (defaults 20 M triangles, 64 M texels).
     fn default() -> Self {
+        let l = Limits::global();
         LoadOptions {
             texture_fallback_to_kd: false,
-            max_triangles: 20_000_000,
-            max_texture_pixels: 64 << 20,
+            max_triangles: usize::try_from(l.max_triangles).unwrap_or(usize::MAX),
+            max_texture_pixels: l.max_texture_pixels,
         }
     }
 }
@@ -109,7 +113,8 @@ impl Mesh {
     ///
     /// Errors: unreadable or malformed OBJ/MTL ([`Error::Format`] naming the
     /// file), missing texture (unless `opts.texture_fallback_to_kd`), NaN or
-    /// infinite coordinates, out-of-range indices, no triangles, limits.
+    /// infinite coordinates, out-of-range indices, no triangles, limits
+    /// (file sizes are bounded by [`Limits::global`]).
     pub fn load_obj(path: &Path, opts: &LoadOptions) -> Result<Mesh> {
         let name = path.display().to_string();
         if !path.is_file() {
@@ -118,6 +123,53 @@ impl Mesh {
                 std::io::Error::new(std::io::ErrorKind::NotFound, "OBJ file not found"),
             ));
         }
+        let max_bytes = Limits::global().max_file_bytes;
+        let obj = read_file_bounded_by(path, max_bytes)?;
+        let dir = path.parent().map(Path::to_path_buf).unwrap_or_default();
+        let read_mtl = |p: &Path| read_file_bounded_by(&dir.join(p), max_bytes);
+        let read_tex = |t: &str| load_texture(&dir.join(t), opts.max_texture_pixels);
+        Self::load_obj_with(&obj, &name, opts, &read_mtl, &read_tex)
+    }
+
+    /// [`Mesh::load_obj`] from bytes in memory (the fuzzing entry point):
+    /// `mtls` maps `mtllib` names to MTL bytes and `textures` maps `map_Kd`
+    /// names to encoded PNG/JPEG bytes; a name not listed is a missing file.
+    /// `source` names the OBJ in errors.
+    pub fn load_obj_from_bytes(
+        obj: &[u8],
+        mtls: &[(&str, &[u8])],
+        textures: &[(&str, &[u8])],
+        opts: &LoadOptions,
+        source: &str,
+    ) -> Result<Mesh> {
+        let missing = |what: &str| {
+            std::io::Error::new(std::io::ErrorKind::NotFound, format!("{what} not provided"))
+        };
+        let read_mtl = |p: &Path| -> Result<Vec<u8>> {
+            let key = p.to_string_lossy();
+            mtls.iter()
+                .find(|(n, _)| *n == key)
+                .map(|(_, b)| b.to_vec())
+                .ok_or_else(|| Error::io(p, missing("MTL file")))
+        };
+        let read_tex = |t: &str| -> Result<Texture> {
+            let b = textures
+                .iter()
+                .find(|(n, _)| *n == t)
+                .map(|(_, b)| *b)
+                .ok_or_else(|| Error::io(Path::new(t), missing("texture")))?;
+            decode_texture(b, t, opts.max_texture_pixels)
+        };
+        Self::load_obj_with(obj, source, opts, &read_mtl, &read_tex)
+    }
+
+    fn load_obj_with(
+        obj: &[u8],
+        name: &str,
+        opts: &LoadOptions,
+        read_mtl: &dyn Fn(&Path) -> Result<Vec<u8>>,
+        read_tex: &dyn Fn(&str) -> Result<Texture>,
+    ) -> Result<Mesh> {
         let topts = tobj::LoadOptions {
             triangulate: true,
             single_index: true,
@@ -125,15 +177,30 @@ impl Mesh {
             ignore_lines: true,
             ..Default::default()
         };
-        let (models, mats) = tobj::load_obj(path, &topts)
-            .map_err(|e| Error::format(&name, format!("cannot parse OBJ: {e}")))?;
-        let mats = mats.map_err(|e| {
-            Error::format(
-                &name,
+        // tobj's material loader can only answer a tobj error: keep ours.
+        let mtl_error: std::cell::RefCell<Option<Error>> = std::cell::RefCell::new(None);
+        let loader = |p: &Path| -> tobj::MTLLoadResult {
+            match read_mtl(p) {
+                Ok(b) => tobj::load_mtl_buf(&mut std::io::Cursor::new(b)),
+                Err(e) => {
+                    *mtl_error.borrow_mut() = Some(e);
+                    Err(tobj::LoadError::OpenFileFailed)
+                }
+            }
+        };
+        let (models, mats) = tobj::load_obj_buf(&mut std::io::Cursor::new(obj), &topts, loader)
+            .map_err(|e| Error::format(name, format!("cannot parse OBJ: {e}")))?;
+        let mats = mats.map_err(|e| match mtl_error.borrow_mut().take() {
+            Some(Error::Limit { what, limit, got }) => Error::Limit { what, limit, got },
+            Some(inner) => Error::format(
+                name,
+                format!("cannot load the MTL file(s) it references: {inner}"),
+            ),
+            None => Error::format(
+                name,
                 format!("cannot load the MTL file(s) it references: {e}"),
-            )
+            ),
         })?;
-        let dir = path.parent().map(Path::to_path_buf).unwrap_or_default();
 
         let mut materials = Vec::with_capacity(mats.len());
         for m in &mats {
@@ -144,8 +211,7 @@ impl Mesh {
                 .as_deref()
                 .filter(|s| !s.trim().is_empty())
             {
-                let tpath = dir.join(tex.trim());
-                match load_texture(&tpath, opts.max_texture_pixels) {
+                match read_tex(tex.trim()) {
                     Ok(t) => texture = Some(Arc::new(t)),
                     Err(e) => {
                         if opts.texture_fallback_to_kd && !matches!(e, Error::Limit { .. }) {
@@ -174,12 +240,12 @@ impl Mesh {
         for model in &models {
             let m = &model.mesh;
             if m.positions.len() % 3 != 0 || m.indices.len() % 3 != 0 {
-                return Err(Error::format(&name, "model with a partial vertex or face"));
+                return Err(Error::format(name, "model with a partial vertex or face"));
             }
             let nv = m.positions.len() / 3;
             if !m.texcoords.is_empty() && m.texcoords.len() != 2 * nv {
                 return Err(Error::format(
-                    &name,
+                    name,
                     format!("model {:?}: texcoords do not match vertices", model.name),
                 ));
             }
@@ -215,7 +281,7 @@ impl Mesh {
                 Some(id) if id < materials.len() => Some(id as u32),
                 Some(id) => {
                     return Err(Error::format(
-                        &name,
+                        name,
                         format!("model {:?}: material index {id} out of range", model.name),
                     ))
                 }
@@ -226,7 +292,7 @@ impl Mesh {
                 for k in 0..3 {
                     if f[k] as usize >= nv {
                         return Err(Error::format(
-                            &name,
+                            name,
                             format!("model {:?}: vertex index {} out of range", model.name, f[k]),
                         ));
                     }
@@ -237,7 +303,7 @@ impl Mesh {
             }
         }
         Mesh::from_parts(positions, uvs, triangles, triangle_material, materials)
-            .map_err(|e| Error::format(&name, e.to_string()))
+            .map_err(|e| Error::format(name, e.to_string()))
     }
 
     /// A validated mesh from its parts (for tests and synthetic meshes).
@@ -344,31 +410,28 @@ impl Mesh {
 /// Decode an image file into an RGB texture, rejecting textures over
 /// `max_pixels` texels before decoding. Errors name the file.
 pub fn load_texture(path: &Path, max_pixels: u64) -> Result<Texture> {
-    let name = path.display().to_string();
-    let reader = image::ImageReader::open(path)
-        .map_err(|e| Error::io(path, e))?
-        .with_guessed_format()
-        .map_err(|e| Error::io(path, e))?;
-    let (w, h) = reader
-        .into_dimensions()
-        .map_err(|e| Error::format(&name, format!("cannot read texture header: {e}")))?;
-    let n = w as u64 * h as u64;
-    if n > max_pixels {
-        return Err(Error::Limit {
-            what: format!("{name}: texture texels"),
-            limit: max_pixels,
-            got: n,
-        });
-    }
-    let img = image::ImageReader::open(path)
-        .map_err(|e| Error::io(path, e))?
-        .with_guessed_format()
-        .map_err(|e| Error::io(path, e))?
-        .decode()
-        .map_err(|e| Error::format(&name, format!("cannot decode texture: {e}")))?
-        .to_rgb8();
-    let (w, h) = (img.width() as usize, img.height() as usize);
-    Texture::new(w, h, img.into_raw()).map_err(|e| Error::format(&name, e.to_string()))
+    let bytes = read_file_bounded_by(path, Limits::global().max_file_bytes)?;
+    decode_texture(&bytes, &path.display().to_string(), max_pixels)
+}
+
+/// Decode encoded PNG/JPEG bytes into an RGB texture (bounded as
+/// [`crate::picture::Picture::from_bytes_limited`]); `source` names it.
+pub fn decode_texture(bytes: &[u8], source: &str, max_pixels: u64) -> Result<Texture> {
+    let p =
+        crate::picture::Picture::from_bytes_limited(bytes, source, max_pixels, Limits::global())
+            .map_err(|e| match e {
+                Error::Format { path, detail } => Error::Format {
+                    path,
+                    detail: format!("texture: {detail}"),
+                },
+                Error::Limit { what, limit, got } => Error::Limit {
+                    what: what.replace("image pixels", "texture texels"),
+                    limit,
+                    got,
+                },
+                other => other,
+            })?;
+    Texture::new(p.width, p.height, p.rgb).map_err(|e| Error::format(source, e.to_string()))
 }
 
 /// A database of meshes keyed by id: each mesh is loaded once and its

@@ -6,6 +6,7 @@ use std::path::Path;
 
 use tiny_skia::{IntSize, Pixmap};
 
+use crate::limits::Limits;
 use crate::{Error, Real, Result, Tensor};
 
 /// Largest picture accepted from a file (pixels), checked before decoding.
@@ -73,31 +74,55 @@ impl Picture {
 }
 
 impl Picture {
-    /// Load a PNG or JPEG (by content) as RGB; errors name the file.
+    /// Load a PNG or JPEG (by content) as RGB; errors name the file. The
+    /// file size and the pixel count are bounded by [`Limits::global`]
+    /// (see [`Picture::from_bytes_limited`]).
     pub fn load(path: &Path) -> Result<Self> {
-        let name = path.display().to_string();
-        let reader = image::ImageReader::open(path)
-            .map_err(|e| Error::io(path, e))?
-            .with_guessed_format()
-            .map_err(|e| Error::io(path, e))?;
-        let (w, h) = reader
+        let l = Limits::global();
+        let bytes = crate::resnet::weights::read_file_bounded_by(path, l.max_file_bytes)?;
+        Self::from_bytes_limited(&bytes, &path.display().to_string(), l.max_image_pixels, l)
+    }
+
+    /// Decode PNG or JPEG bytes (format by content) as RGB with the
+    /// [`Limits::global`] image limits; `source` names the input in errors.
+    pub fn from_bytes(bytes: &[u8], source: &str) -> Result<Self> {
+        let l = Limits::global();
+        Self::from_bytes_limited(bytes, source, l.max_image_pixels, l)
+    }
+
+    /// Bounded decode: the dimensions are read from the header first and
+    /// `W * H > max_pixels` is an [`Error::Limit`] before any pixel buffer is
+    /// allocated; the decoder itself runs under [`Limits::image_limits`].
+    pub fn from_bytes_limited(
+        bytes: &[u8],
+        source: &str,
+        max_pixels: u64,
+        limits: &Limits,
+    ) -> Result<Self> {
+        let reader = || -> Result<image::ImageReader<std::io::Cursor<&[u8]>>> {
+            let mut r = image::ImageReader::new(std::io::Cursor::new(bytes))
+                .with_guessed_format()
+                .map_err(|e| Error::format(source, format!("not a readable image: {e}")))?;
+            r.limits(limits.image_limits(max_pixels));
+            Ok(r)
+        };
+        let (w, h) = reader()?
             .into_dimensions()
-            .map_err(|e| Error::format(&name, format!("not a readable image: {e}")))?;
-        if (w as u64) * (h as u64) > MAX_PIXELS {
-            return Err(Error::Limit {
-                what: format!("{name}: image pixels"),
-                limit: MAX_PIXELS,
-                got: (w as u64) * (h as u64),
-            });
+            .map_err(|e| Error::format(source, format!("not a readable image: {e}")))?;
+        Limits::check(
+            format!("{source}: image pixels"),
+            max_pixels,
+            (w as u64) * (h as u64),
+        )?;
+        if w == 0 || h == 0 {
+            return Err(Error::format(source, format!("image of size {w}x{h}")));
         }
-        let img = image::ImageReader::open(path)
-            .map_err(|e| Error::io(path, e))?
-            .with_guessed_format()
-            .map_err(|e| Error::io(path, e))?
+        let img = reader()?
             .decode()
-            .map_err(|e| Error::format(&name, format!("not a readable image: {e}")))?;
+            .map_err(|e| Error::format(source, format!("not a readable image: {e}")))?;
         let rgb = img.to_rgb8();
         Picture::new(rgb.width() as usize, rgb.height() as usize, rgb.into_raw())
+            .map_err(|e| Error::format(source, e.to_string()))
     }
 
     /// `3 x H x W` tensor of `u8 / 255`.

@@ -25,7 +25,7 @@ pub struct CompareArgs {
     pub tol: Vec<String>,
 }
 
-fn parse_tol(s: &str, tols: &mut Tolerances) -> Result<()> {
+pub fn parse_tol(s: &str, tols: &mut Tolerances) -> Result<()> {
     let bad = |d: &str| Error::invalid(format!("--tol {s}"), d.to_string());
     let (stage, vals) = s
         .split_once('=')

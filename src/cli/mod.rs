@@ -35,8 +35,24 @@ pub enum Command {
     Forward(forward::ForwardArgs),
 }
 
+/// The CLI's string parsers, exposed for the fuzz targets and their replay
+/// test (`crate::fuzzing`); the subcommands call exactly these.
+pub mod parsers {
+    pub use super::args::parse_numbers;
+    pub use super::compare::parse_tol;
+    pub use super::render::RenderArgs;
+    pub use super::render::{numbers as render_numbers, params as render_params, size};
+    pub use super::run::{parse_k, parse_pose};
+}
+
 /// Parse the arguments, run, and return the exit status.
 pub fn main() -> i32 {
+    // A malformed FOCALPOSE_LIMITS is bad input (exit 2), not a silent
+    // fallback to the defaults.
+    if let Err(e) = crate::limits::Limits::from_env() {
+        eprintln!("error: {e}");
+        return 2;
+    }
     let cli = match Cli::try_parse() {
         Ok(c) => c,
         Err(e) => {

@@ -53,7 +53,7 @@ pub struct RenderArgs {
     pub texture_fallback: bool,
 }
 
-fn numbers(what: &str, s: &str, n: usize) -> Result<Vec<f64>> {
+pub fn numbers(what: &str, s: &str, n: usize) -> Result<Vec<f64>> {
     let v: std::result::Result<Vec<f64>, _> =
         s.split(',').map(|x| x.trim().parse::<f64>()).collect();
     let v = v.map_err(|e| Error::invalid(what, format!("{s:?}: {e}")))?;
@@ -68,11 +68,16 @@ fn numbers(what: &str, s: &str, n: usize) -> Result<Vec<f64>> {
     Ok(v)
 }
 
-fn size(s: &str) -> Result<(usize, usize)> {
+pub fn size(s: &str) -> Result<(usize, usize)> {
     let bad = || Error::invalid("--size", format!("{s:?} (expected HxW, e.g. 240x320)"));
     let (h, w) = s.split_once(['x', 'X']).ok_or_else(bad)?;
     let h = h.trim().parse::<usize>().map_err(|_| bad())?;
     let w = w.trim().parse::<usize>().map_err(|_| bad())?;
+    // Bound each side before anything multiplies them (limits.rs).
+    let max = crate::limits::Limits::global().max_render_side;
+    for (name, v) in [("H", h), ("W", w)] {
+        crate::limits::Limits::check(format!("--size {name}"), max, v as u64)?;
+    }
     Ok((h, w))
 }
 

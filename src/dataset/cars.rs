@@ -61,11 +61,18 @@ fn rz(a: f64) -> [[f64; 3]; 3] {
 pub fn load(root: &Path, annotations: &Path, name: &str) -> Result<Dataset> {
     let file = annotations.display().to_string();
     let text = read_text(annotations)?;
+    parse(root, &text, &file, name)
+}
+
+/// [`load`] from the annotation text in memory (the fuzzing entry point);
+/// `file` names it in errors.
+pub fn parse(root: &Path, text: &str, file: &str, name: &str) -> Result<Dataset> {
+    let file = file.to_string();
     let entries: Vec<(usize, Value)> = if text.trim_start().starts_with('[') {
         let v: Value =
             serde_json::from_str(&text).map_err(|e| Error::format(&file, e.to_string()))?;
         v.as_array()
-            .expect("starts with '['")
+            .ok_or_else(|| Error::format(&file, "expected a JSON array of entries"))?
             .iter()
             .cloned()
             .enumerate()

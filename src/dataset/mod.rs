@@ -201,7 +201,12 @@ impl Ctx<'_> {
 
 /// Read a whole text file with a typed error.
 pub(crate) fn read_text(path: &Path) -> Result<String> {
-    std::fs::read_to_string(path).map_err(|e| Error::io(path, e))
+    let bytes = crate::resnet::weights::read_file_bounded_by(
+        path,
+        crate::limits::Limits::global().max_file_bytes,
+    )?;
+    String::from_utf8(bytes)
+        .map_err(|_| Error::format(path.display().to_string(), "not UTF-8 text"))
 }
 
 /// `Rz(pi) M` with the exact `Rz(pi) = diag(-1, -1, 1)` (the released code

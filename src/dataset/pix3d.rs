@@ -80,14 +80,50 @@ pub fn load(
     }
     let file = json.display().to_string();
     let text = read_text(json)?;
+    let test_text = match test_list {
+        Some(p) => Some((read_text(p)?, p.display().to_string())),
+        None => None,
+    };
+    parse(
+        root,
+        &text,
+        &file,
+        &classes,
+        test_text.as_ref().map(|(t, n)| (t.as_str(), n.as_str())),
+    )
+}
+
+/// [`load`] from the JSON text in memory (the fuzzing entry point): `file`
+/// names it in errors and `test_list` is the released test list's
+/// `(text, name)`.
+pub fn parse(
+    root: &Path,
+    text: &str,
+    file: &str,
+    classes: &[String],
+    test_list: Option<(&str, &str)>,
+) -> Result<Dataset> {
+    let classes: Vec<String> = if classes.is_empty() {
+        CLASSES.iter().map(|s| s.to_string()).collect()
+    } else {
+        classes.to_vec()
+    };
+    for c in &classes {
+        if !CLASSES.contains(&c.as_str()) {
+            return Err(Error::invalid(
+                "pix3d class",
+                format!("'{c}' (known: {})", CLASSES.join(", ")),
+            ));
+        }
+    }
+    let file = file.to_string();
     let v: Value = serde_json::from_str(&text).map_err(|e| Error::format(&file, e.to_string()))?;
     let entries = v
         .as_array()
         .ok_or_else(|| Error::format(&file, "expected a JSON array of entries"))?;
 
     let test_ids: Option<HashSet<String>> = match test_list {
-        Some(p) => {
-            let t = read_text(p)?;
+        Some((t, _)) => {
             // The release strips only '\n'; a '\r' of a CRLF file is
             // dropped too here.
             Some(
@@ -151,7 +187,7 @@ pub fn load(
             format!(
                 "no sample left in {file} after filtering (classes {}, test list {})",
                 classes.join(","),
-                test_list.map_or("none".to_string(), |p| p.display().to_string())
+                test_list.map_or("none", |(_, n)| n)
             ),
         ));
     }

@@ -12,6 +12,7 @@
 //! is checked against its declared element count before allocation.
 
 use super::weights::AnyTensor;
+use crate::limits::Limits;
 use crate::{Error, Result, Tensor};
 use std::collections::HashMap;
 use std::io::Read;
@@ -106,6 +107,8 @@ struct Machine<'a> {
     marks: Vec<usize>,
     memo: HashMap<u32, Value>,
     built: u64,
+    max_depth: u32,
+    max_values: u64,
 }
 
 impl<'a> Machine<'a> {
@@ -151,17 +154,17 @@ impl<'a> Machine<'a> {
     }
     fn push(&mut self, v: Value) -> Result<()> {
         self.built += 1;
-        if self.built > MAX_VALUES || self.stack.len() >= MAX_VALUES as usize {
+        if self.built > self.max_values || self.stack.len() as u64 >= self.max_values {
             return Err(Error::Limit {
                 what: format!("{}: pickle values", self.origin),
-                limit: MAX_VALUES,
+                limit: self.max_values,
                 got: self.built,
             });
         }
-        if v.depth() > MAX_DEPTH {
+        if v.depth() > self.max_depth {
             return Err(Error::Limit {
                 what: format!("{}: pickle nesting depth", self.origin),
-                limit: MAX_DEPTH as u64,
+                limit: self.max_depth as u64,
                 got: v.depth() as u64,
             });
         }
@@ -222,10 +225,10 @@ impl<'a> Machine<'a> {
                 items.push((k, v));
             }
         }
-        if *depth > MAX_DEPTH {
+        if *depth > self.max_depth {
             return Err(Error::Limit {
                 what: format!("{}: pickle nesting depth", self.origin),
-                limit: MAX_DEPTH as u64,
+                limit: self.max_depth as u64,
                 got: *depth as u64,
             });
         }
@@ -241,7 +244,7 @@ impl<'a> Machine<'a> {
             *depth = (*depth).max(1 + v.depth());
             items.push(v);
         }
-        if *depth > MAX_DEPTH {
+        if *depth > self.max_depth {
             return Err(self.err("nesting too deep"));
         }
         Ok(())
@@ -357,7 +360,7 @@ impl<'a> Machine<'a> {
                     return Ok(v);
                 }
                 b'(' => {
-                    if self.marks.len() > MAX_DEPTH as usize * 4 {
+                    if self.marks.len() as u64 > self.max_depth as u64 * 4 {
                         return Err(self.err("too many MARKs"));
                     }
                     self.marks.push(self.stack.len());
@@ -519,7 +522,16 @@ fn same_key(a: &Value, b: &Value) -> bool {
 
 /// Parse a pickle of plain data and tensor references; the tensors of the
 /// resulting dict (or of its `state_dict` entry) in file order.
+#[cfg(test)]
 fn parse_pickle(data: &[u8], origin: &str) -> Result<Vec<(String, TensorRef)>> {
+    parse_pickle_limited(data, origin, &Limits::default())
+}
+
+fn parse_pickle_limited(
+    data: &[u8],
+    origin: &str,
+    limits: &Limits,
+) -> Result<Vec<(String, TensorRef)>> {
     let mut m = Machine {
         data,
         pos: 0,
@@ -528,6 +540,8 @@ fn parse_pickle(data: &[u8], origin: &str) -> Result<Vec<(String, TensorRef)>> {
         marks: Vec::new(),
         memo: HashMap::new(),
         built: 0,
+        max_depth: limits.max_pickle_depth.min(u32::MAX as u64) as u32,
+        max_values: limits.max_pickle_values,
     };
     let top = m.run()?;
     let Value::Dict(items, _) = top else {
@@ -601,7 +615,9 @@ fn read_entry<R: std::io::Read + std::io::Seek>(
             got: size,
         });
     }
-    let mut buf = Vec::with_capacity(size as usize);
+    // The declared size is not trusted for the allocation: a tiny file may
+    // declare gigabytes. Grow with the data actually inflated.
+    let mut buf = Vec::with_capacity(size.min(1 << 24) as usize);
     // Read up to one byte past the declared size: reaching the end lets the
     // zip reader verify the CRC, and more data than declared is an error.
     (&mut f)
@@ -623,6 +639,18 @@ fn read_entry<R: std::io::Read + std::io::Seek>(
 /// Read every tensor of a `torch.save` zip checkpoint held in `bytes`
 /// (`origin` names it in errors). Returns `(name, tensor)` in file order.
 pub fn read_torch_zip(bytes: &[u8], origin: &str) -> Result<Vec<(String, AnyTensor)>> {
+    read_torch_zip_limited(bytes, origin, Limits::global())
+}
+
+/// [`read_torch_zip`] under explicit limits: `data.pkl` size, pickle depth
+/// and value count, each zip entry's uncompressed size (from the zip
+/// directory, before inflating) and each tensor's element count (from its
+/// declared size, before it is gathered).
+pub fn read_torch_zip_limited(
+    bytes: &[u8],
+    origin: &str,
+    limits: &Limits,
+) -> Result<Vec<(String, AnyTensor)>> {
     let mut zip = zip::ZipArchive::new(std::io::Cursor::new(bytes))
         .map_err(|e| Error::format(origin, format!("invalid zip: {e}")))?;
     let mut pkl = None;
@@ -647,8 +675,14 @@ pub fn read_torch_zip(bytes: &[u8], origin: &str) -> Result<Vec<(String, AnyTens
     }
     let (pkl_name, prefix) =
         pkl.ok_or_else(|| Error::format(origin, "zip holds no data.pkl: not a torch.save file"))?;
-    let data = read_entry(&mut zip, &pkl_name, None, MAX_PICKLE_BYTES, origin)?;
-    let refs = parse_pickle(&data, origin)?;
+    let data = read_entry(
+        &mut zip,
+        &pkl_name,
+        None,
+        limits.max_pickle_bytes.min(limits.max_zip_entry_bytes),
+        origin,
+    )?;
+    let refs = parse_pickle_limited(&data, origin, limits)?;
     let mut storages: HashMap<String, (StorageType, Vec<u8>)> = HashMap::new();
     let mut out = Vec::with_capacity(refs.len());
     for (name, t) in refs {
@@ -661,7 +695,7 @@ pub fn read_torch_zip(bytes: &[u8], origin: &str) -> Result<Vec<(String, AnyTens
                 &mut zip,
                 &entry,
                 Some(nbytes),
-                super::weights::MAX_FILE_BYTES,
+                limits.max_zip_entry_bytes,
                 origin,
             )?;
             storages.insert(t.key.clone(), (t.dtype, b));
@@ -692,6 +726,11 @@ pub fn read_torch_zip(bytes: &[u8], origin: &str) -> Result<Vec<(String, AnyTens
                     })?;
             }
         }
+        Limits::check(
+            format!("{origin}: elements of tensor {name}"),
+            limits.max_tensor_elements,
+            count,
+        )?;
         if count > 0 && last >= t.numel {
             return Err(Error::format(
                 origin,

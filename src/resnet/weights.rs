@@ -38,15 +38,32 @@ impl AnyTensor {
 
 /// Read a whole file, refusing files over [`MAX_FILE_BYTES`].
 pub fn read_file_bounded(path: &Path) -> Result<Vec<u8>> {
+    read_file_bounded_by(path, crate::limits::Limits::global().max_file_bytes)
+}
+
+/// Read a whole file, refusing files over `limit` bytes (checked from the
+/// file's metadata before reading; a file that grows while being read is
+/// cut at `limit + 1` bytes and refused).
+pub fn read_file_bounded_by(path: &Path, limit: u64) -> Result<Vec<u8>> {
+    use std::io::Read;
     let meta = std::fs::metadata(path).map_err(|e| Error::io(path, e))?;
-    if meta.len() > MAX_FILE_BYTES {
-        return Err(Error::Limit {
-            what: format!("file size of {}", path.display()),
-            limit: MAX_FILE_BYTES,
-            got: meta.len(),
-        });
+    let too_big = |got: u64| Error::Limit {
+        what: format!("file size of {}", path.display()),
+        limit,
+        got,
+    };
+    if meta.len() > limit {
+        return Err(too_big(meta.len()));
     }
-    std::fs::read(path).map_err(|e| Error::io(path, e))
+    let f = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
+    let mut buf = Vec::with_capacity(meta.len() as usize);
+    f.take(limit.saturating_add(1))
+        .read_to_end(&mut buf)
+        .map_err(|e| Error::io(path, e))?;
+    if buf.len() as u64 > limit {
+        return Err(too_big(buf.len() as u64));
+    }
+    Ok(buf)
 }
 
 fn le_vec<T: Copy, const N: usize>(bytes: &[u8], f: impl Fn([u8; N]) -> T) -> Vec<T> {
@@ -60,6 +77,16 @@ fn le_vec<T: Copy, const N: usize>(bytes: &[u8], f: impl Fn([u8; N]) -> T) -> Ve
 /// F32, F64 and I64 tensors; other dtypes are a format error naming the
 /// tensor. Returns the tensors sorted by name.
 pub fn parse_safetensors(bytes: &[u8], origin: &str) -> Result<Vec<(String, AnyTensor)>> {
+    parse_safetensors_limited(bytes, origin, crate::limits::Limits::global())
+}
+
+/// [`parse_safetensors`] with each tensor's element count bounded by
+/// `limits.max_tensor_elements` (checked from the header).
+pub fn parse_safetensors_limited(
+    bytes: &[u8],
+    origin: &str,
+    limits: &crate::limits::Limits,
+) -> Result<Vec<(String, AnyTensor)>> {
     let st = SafeTensors::deserialize(bytes)
         .map_err(|e| Error::format(origin, format!("invalid safetensors: {e}")))?;
     let mut out = Vec::new();
@@ -70,6 +97,15 @@ pub fn parse_safetensors(bytes: &[u8], origin: &str) -> Result<Vec<(String, AnyT
             .tensor(&name)
             .map_err(|e| Error::format(origin, format!("tensor {name}: {e}")))?;
         let shape = v.shape().to_vec();
+        let numel = shape
+            .iter()
+            .try_fold(1u64, |a, &d| a.checked_mul(d as u64))
+            .unwrap_or(u64::MAX);
+        crate::limits::Limits::check(
+            format!("{origin}: elements of tensor {name}"),
+            limits.max_tensor_elements,
+            numel,
+        )?;
         let d = v.data();
         let t = match v.dtype() {
             Dtype::F32 => AnyTensor::F32(Tensor::from_vec(&shape, le_vec(d, f32::from_le_bytes))?),
@@ -228,11 +264,22 @@ impl StateDict {
 
     /// [`StateDict::load`] from bytes in memory.
     pub fn from_bytes(bytes: &[u8], origin: &str) -> Result<StateDict> {
+        Self::from_bytes_limited(bytes, origin, crate::limits::Limits::global())
+    }
+
+    /// [`StateDict::from_bytes`] under explicit limits (the fuzzing entry
+    /// point; see [`super::pth::read_torch_zip_limited`] and
+    /// [`parse_safetensors_limited`]).
+    pub fn from_bytes_limited(
+        bytes: &[u8],
+        origin: &str,
+        limits: &crate::limits::Limits,
+    ) -> Result<StateDict> {
         if bytes.starts_with(b"PK\x03\x04") {
-            let tensors = super::pth::read_torch_zip(bytes, origin)?;
+            let tensors = super::pth::read_torch_zip_limited(bytes, origin, limits)?;
             Self::from_any(tensors, origin)
         } else {
-            Self::from_any(parse_safetensors(bytes, origin)?, origin)
+            Self::from_any(parse_safetensors_limited(bytes, origin, limits)?, origin)
         }
     }
 
