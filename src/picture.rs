@@ -99,14 +99,22 @@ impl Picture {
         max_pixels: u64,
         limits: &Limits,
     ) -> Result<Self> {
-        let reader = || -> Result<image::ImageReader<std::io::Cursor<&[u8]>>> {
+        // The header is read under the allocation cap only, so that a size
+        // over `max_pixels` is reported as our typed limit; the decode runs
+        // under the side caps too.
+        let reader = |sides: bool| -> Result<image::ImageReader<std::io::Cursor<&[u8]>>> {
             let mut r = image::ImageReader::new(std::io::Cursor::new(bytes))
                 .with_guessed_format()
                 .map_err(|e| Error::format(source, format!("not a readable image: {e}")))?;
-            r.limits(limits.image_limits(max_pixels));
+            let mut l = limits.image_limits(max_pixels);
+            if !sides {
+                l.max_image_width = None;
+                l.max_image_height = None;
+            }
+            r.limits(l);
             Ok(r)
         };
-        let (w, h) = reader()?
+        let (w, h) = reader(false)?
             .into_dimensions()
             .map_err(|e| Error::format(source, format!("not a readable image: {e}")))?;
         Limits::check(
@@ -117,7 +125,7 @@ impl Picture {
         if w == 0 || h == 0 {
             return Err(Error::format(source, format!("image of size {w}x{h}")));
         }
-        let img = reader()?
+        let img = reader(true)?
             .decode()
             .map_err(|e| Error::format(source, format!("not a readable image: {e}")))?;
         let rgb = img.to_rgb8();

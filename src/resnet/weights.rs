@@ -164,7 +164,8 @@ pub fn safetensors_bytes(tensors: &[(String, AnyTensor)]) -> Result<Vec<u8>> {
 /// Write named tensors to a safetensors file.
 pub fn write_safetensors(path: &Path, tensors: &[(String, AnyTensor)]) -> Result<()> {
     let bytes = safetensors_bytes(tensors)?;
-    std::fs::write(path, bytes).map_err(|e| Error::io(path, e))
+    // Atomic (temporary file + rename): never a partial output.
+    crate::dump::write_atomic(path, &bytes)
 }
 
 /// Named f32 tensors of a checkpoint, sorted by name.
