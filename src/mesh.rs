@@ -180,7 +180,7 @@ impl Mesh {
         // tobj's material loader can only answer a tobj error: keep ours.
         let mtl_error: std::cell::RefCell<Option<Error>> = std::cell::RefCell::new(None);
         let loader = |p: &Path| -> tobj::MTLLoadResult {
-            match read_mtl(p) {
+            match read_mtl(p).and_then(|b| check_mtl(&b, p).map(|()| b)) {
                 Ok(b) => tobj::load_mtl_buf(&mut std::io::Cursor::new(b)),
                 Err(e) => {
                     *mtl_error.borrow_mut() = Some(e);
@@ -188,6 +188,7 @@ impl Mesh {
                 }
             }
         };
+        check_obj_indices(obj, name)?;
         let (models, mats) = tobj::load_obj_buf(&mut std::io::Cursor::new(obj), &topts, loader)
             .map_err(|e| Error::format(name, format!("cannot parse OBJ: {e}")))?;
         let mats = mats.map_err(|e| match mtl_error.borrow_mut().take() {
@@ -405,6 +406,64 @@ impl Mesh {
     pub fn vertices(&self) -> &[[f64; 3]] {
         &self.positions
     }
+}
+
+/// Reject face/line/point indices `tobj` 4.0.5 mishandles before it sees
+/// them: an index of 0, beyond `2^32` in magnitude, or relative (negative)
+/// past the first element parsed so far (tobj wraps or overflows on them;
+/// found by the `obj` fuzz target, regressions in `fuzz/regressions/obj/`).
+fn check_obj_indices(obj: &[u8], name: &str) -> Result<()> {
+    let mut counts = [0i64; 3]; // v, vt, vn seen so far
+    for (ln, line) in obj.split(|&b| b == b'\n').enumerate() {
+        let line = String::from_utf8_lossy(line);
+        let mut words = line.split_whitespace();
+        match words.next() {
+            Some("v") => counts[0] += 1,
+            Some("vt") => counts[1] += 1,
+            Some("vn") => counts[2] += 1,
+            Some("f" | "l" | "p") => {
+                for w in words {
+                    for (k, field) in w.split('/').enumerate().take(3) {
+                        if field.is_empty() {
+                            continue;
+                        }
+                        let Ok(x) = field.parse::<i64>() else {
+                            continue; // tobj rejects it itself
+                        };
+                        let bad = x == 0 || x.unsigned_abs() > 1 << 32 || (x < 0 && -x > counts[k]);
+                        if bad {
+                            return Err(Error::format(
+                                name,
+                                format!("line {}: index {field:?} out of range", ln + 1),
+                            ));
+                        }
+                    }
+                }
+            }
+            _ => {}
+        }
+    }
+    Ok(())
+}
+
+/// Reject MTL colour lines (`Ka`, `Kd`, `Ks`, `Ke`) with fewer than three
+/// values before `tobj` sees them: tobj 4.0.5 panics on them (found by the
+/// `obj` fuzz target; regression in `fuzz/regressions/obj/`).
+fn check_mtl(bytes: &[u8], path: &Path) -> Result<()> {
+    for (i, line) in bytes.split(|&b| b == b'\n').enumerate() {
+        let line = String::from_utf8_lossy(line);
+        let mut words = line.split_whitespace();
+        if let Some(k @ ("Ka" | "Kd" | "Ks" | "Ke")) = words.next() {
+            let n = words.take(3).count();
+            if n < 3 {
+                return Err(Error::format(
+                    path.display().to_string(),
+                    format!("line {}: {k} needs 3 values, has {n}", i + 1),
+                ));
+            }
+        }
+    }
+    Ok(())
 }
 
 /// Decode an image file into an RGB texture, rejecting textures over
