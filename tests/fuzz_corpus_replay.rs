@@ -143,3 +143,36 @@ J\x00\x00\x10\x00J\x00\x00\x10\x00\x86K\x00K\x00\x86\x89)tRs.";
         other => panic!("expected a tensor element limit, got {other:?}"),
     }
 }
+
+#[test]
+fn fuzzer_crashes_are_now_typed_errors() {
+    // The inputs that crashed tobj 4.0.5 inside `obj` (fuzz/CAMPAIGN.md):
+    // each must now be a format error naming the input.
+    for (name, needle) in [
+        ("tobj_kd_one_value", "fuzz.obj"),
+        (
+            "tobj_relative_index_overflow",
+            "index \"-999\" out of range",
+        ),
+    ] {
+        let p = root().join("regressions/obj").join(name);
+        let bytes = std::fs::read(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
+        match fuzzing::obj(&bytes) {
+            Err(e @ Error::Format { .. }) => assert!(e.to_string().contains(needle), "{name}: {e}"),
+            other => panic!("{name}: expected a format error, got {other:?}"),
+        }
+    }
+}
+
+#[test]
+fn short_mtl_colour_is_rejected_before_tobj() {
+    // The MTL half of the first crash, on a valid OBJ: tobj would panic.
+    let mut input = b"mtllib m.mtl\nv 0 0 0\nv 1 0 0\nv 0 1 0\nusemtl a\nf 1 2 3\n".to_vec();
+    input.extend_from_slice(fuzzing::SEP);
+    input.extend_from_slice(b"newmtl a\nKd 0.7\n");
+    let e = fuzzing::obj(&input).unwrap_err().to_string();
+    assert!(
+        e.contains("m.mtl") && e.contains("Kd needs 3 values"),
+        "{e}"
+    );
+}
