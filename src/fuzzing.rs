@@ -22,7 +22,7 @@ use crate::picture::Picture;
 use crate::resnet::pth::read_torch_zip_limited;
 use crate::resnet::weights::parse_safetensors_limited;
 use crate::resnet::StateDict;
-use crate::Result;
+use crate::{Error, Result};
 
 /// Separator between the files of a multi-file fuzz input.
 pub const SEP: &[u8] = b"\n%%%%\n";
@@ -172,6 +172,24 @@ pub fn dump(data: &[u8]) -> Result<()> {
 /// and without the test list) and as cars annotations (JSON lines or an
 /// array); the shard split of each result is taken too. `Ok` when any
 /// reader accepts the input, else the Pix3D reader's error.
+/// Predictions files (`eval --predictions`, JSON lines): parse, then write
+/// every entry back and parse it again; the round trip must agree.
+pub fn predictions(data: &[u8]) -> Result<()> {
+    let text = String::from_utf8_lossy(data);
+    let entries = crate::eval::parse_predictions(&text, "predictions.jsonl")?;
+    let again: String = entries
+        .iter()
+        .map(|e| crate::eval::prediction_line(e) + "\n")
+        .collect();
+    let back = crate::eval::parse_predictions(&again, "round-trip")?;
+    if back.len() != entries.len() {
+        return Err(Error::invalid("predictions round trip", "entry count changed"));
+    }
+    Ok(())
+}
+
+/// Dataset JSON (Pix3D `pix3d.json`, optionally followed by a test list
+/// after the separator) and cars annotations.
 pub fn dataset(data: &[u8]) -> Result<()> {
     let parts = split(data, 2);
     let text = String::from_utf8_lossy(parts[0]);
@@ -251,7 +269,7 @@ pub fn cli_numbers(data: &[u8]) -> Result<()> {
 
 /// Every target by name (the fuzz crate's binaries and the replay test
 /// iterate this list).
-pub const TARGETS: [(&str, fn(&[u8]) -> Result<()>); 8] = [
+pub const TARGETS: [(&str, fn(&[u8]) -> Result<()>); 9] = [
     ("obj", obj),
     ("image", image),
     ("safetensors", safetensors),
@@ -259,5 +277,6 @@ pub const TARGETS: [(&str, fn(&[u8]) -> Result<()>); 8] = [
     ("pth_pickle", pth_pickle),
     ("dump", dump),
     ("dataset", dataset),
+    ("predictions", predictions),
     ("cli_numbers", cli_numbers),
 ];

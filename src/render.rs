@@ -119,7 +119,7 @@ impl RenderParams {
                 format!("{}x{} (H x W must both be > 0)", self.height, self.width),
             ));
         }
-        let n = self.height as u64 * self.width as u64;
+        let n = (self.height as u64).saturating_mul(self.width as u64);
         if n > MAX_PIXELS {
             return Err(Error::Limit {
                 what: "render pixels H*W".into(),
