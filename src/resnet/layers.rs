@@ -14,7 +14,9 @@
 //! pixels is split into fixed column tiles ([`TILE_COLS`] pixels for 1x1,
 //! whole im2col chunks otherwise) whose boundaries depend only on the layer
 //! shape; each tile is one task (its own im2col chunk, kept in cache, then
-//! a sequential faer GEMM into its disjoint output columns). Smaller
+//! a sequential faer GEMM into its disjoint output columns; the tile is
+//! set to the bias before and gets residual + ReLU right after its GEMM,
+//! and the im2col chunk lives in a reused per-thread buffer). Smaller
 //! convolutions run one faer GEMM with faer's parallelism, which splits
 //! over output blocks only. Either way each output's reduction order is
 //! fixed, so the bits do not depend on the thread count (checked by the
@@ -243,12 +245,47 @@ impl<T: Real> ConvBn<T> {
         let (ho, wo) = self.out_size(h, w);
         let hw = ho * wo;
         let kk = self.cin * self.k * self.k;
-        // The output starts as the bias; the GEMM accumulates into it.
-        let mut out = vec![T::zero(); self.cout * hw];
-        out.par_chunks_mut(hw)
-            .zip(self.b.par_iter())
-            .for_each(|(row, &b)| row.fill(b));
+        // Uninitialised storage: the task paths write every element (tile
+        // by tile) before `set_len`; the whole-output path zero-fills it.
+        let len = self.cout * hw;
+        let mut out: Vec<T> = Vec::with_capacity(len);
         let optr = SharedOut(out.as_mut_ptr());
+        // A task-parallel tile (columns c0..c0+n of every output row) is
+        // set to the bias, accumulated by its GEMM, then finished (residual,
+        // ReLU) while it is still in cache: the same per-element operations
+        // in the same order as the whole-output path below.
+        // SAFETY (callers): the tile is inside `out` and written by this
+        // task only.
+        let tile_init = |c0: usize, n: usize| {
+            for (co, &b) in self.b.iter().enumerate() {
+                let p = optr.at(co * hw + c0);
+                for i in 0..n {
+                    // SAFETY: see above; raw writes, so no reference to
+                    // the not yet initialised elements is formed.
+                    unsafe { p.add(i).write(b) };
+                }
+            }
+        };
+        let tile_finish = |c0: usize, n: usize| {
+            if residual.is_none() && !relu {
+                return;
+            }
+            for co in 0..self.cout {
+                // SAFETY: see above.
+                let row = unsafe { std::slice::from_raw_parts_mut(optr.at(co * hw + c0), n) };
+                finish_row(
+                    row,
+                    residual.map(|r| &r[co * hw + c0..co * hw + c0 + n]),
+                    relu,
+                );
+            }
+        };
+        let whole_init = |out: &mut Vec<T>| {
+            out.resize(len, T::zero());
+            out.par_chunks_mut(hw)
+                .zip(self.b.par_iter())
+                .for_each(|(row, &b)| row.fill(b));
+        };
         if self.k == 1 && self.pad == 0 {
             let sub;
             let src: &[T] = if self.stride == 1 {
@@ -273,6 +310,7 @@ impl<T: Real> ConvBn<T> {
                 (0..ntasks).into_par_iter().for_each(|t| {
                     let c0 = t * TILE_COLS;
                     let n = (hw - c0).min(TILE_COLS);
+                    tile_init(c0, n);
                     // SAFETY: tile t writes only columns c0..c0+n of each
                     // output row: disjoint from every other tile; `out` is
                     // alive and not otherwise accessed during the loop.
@@ -290,10 +328,15 @@ impl<T: Real> ConvBn<T> {
                             faer::Par::Seq,
                         )
                     }
+                    tile_finish(c0, n);
                 });
-            } else {
-                gemm(self.cout, hw, kk, &self.w, kk, src, hw, &mut out, hw);
+                // SAFETY: the tiles cover every column of every output
+                // row, so all `len` elements were written by `tile_init`.
+                unsafe { out.set_len(len) };
+                return (out, ho, wo);
             }
+            whole_init(&mut out);
+            gemm(self.cout, hw, kk, &self.w, kk, src, hw, &mut out, hw);
         } else {
             // Chunks of about IM2COL_LIMIT elements (cache-sized), but at
             // least IM2COL_MIN_COLS output columns so each GEMM stays large.
@@ -302,51 +345,59 @@ impl<T: Real> ConvBn<T> {
                 .clamp(1, ho);
             let nchunks = ho.div_ceil(rows_per_chunk);
             if nchunks >= MIN_TASKS {
-                // Each task builds its own im2col chunk (stays in cache) and
-                // runs a sequential GEMM into its columns.
+                // Each task builds its own im2col chunk (in a reused
+                // per-thread buffer, kept in cache) and runs a sequential
+                // GEMM into its columns.
                 (0..nchunks).into_par_iter().for_each(|t| {
                     let r0 = t * rows_per_chunk;
                     let r1 = (r0 + rows_per_chunk).min(ho);
                     let n = (r1 - r0) * wo;
-                    let mut cols = vec![T::zero(); kk * n];
-                    self.im2col(x, h, w, wo, r0, r1, &mut cols, false);
-                    // SAFETY: task t writes only columns r0*wo..r1*wo of
-                    // each output row, disjoint from every other task.
-                    unsafe {
-                        gemm_raw(
-                            self.cout,
-                            n,
-                            kk,
-                            &self.w,
-                            kk,
-                            &cols,
-                            n,
-                            optr.at(r0 * wo),
-                            hw,
-                            faer::Par::Seq,
-                        )
-                    }
+                    tile_init(r0 * wo, n);
+                    with_scratch::<T, _>(kk * n, |cols| {
+                        self.im2col(x, h, w, wo, r0, r1, cols, false);
+                        // SAFETY: task t writes only columns r0*wo..r1*wo
+                        // of each output row, disjoint from every other task.
+                        unsafe {
+                            gemm_raw(
+                                self.cout,
+                                n,
+                                kk,
+                                &self.w,
+                                kk,
+                                cols,
+                                n,
+                                optr.at(r0 * wo),
+                                hw,
+                                faer::Par::Seq,
+                            )
+                        }
+                    });
+                    tile_finish(r0 * wo, n);
                 });
-            } else {
-                let mut cols = vec![T::zero(); kk * rows_per_chunk * wo];
-                let mut r0 = 0;
-                while r0 < ho {
-                    let r1 = (r0 + rows_per_chunk).min(ho);
-                    let n = (r1 - r0) * wo;
-                    self.im2col(x, h, w, wo, r0, r1, &mut cols[..kk * n], true);
-                    gemm(
-                        self.cout,
-                        n,
-                        kk,
-                        &self.w,
-                        kk,
-                        &cols[..kk * n],
-                        n,
-                        &mut out[r0 * wo..],
-                        hw,
-                    );
-                    r0 = r1;
-                }
+                // SAFETY: the tiles cover every column of every output
+                // row, so all `len` elements were written by `tile_init`.
+                unsafe { out.set_len(len) };
+                return (out, ho, wo);
+            }
+            whole_init(&mut out);
+            let mut cols = vec![T::zero(); kk * rows_per_chunk * wo];
+            let mut r0 = 0;
+            while r0 < ho {
+                let r1 = (r0 + rows_per_chunk).min(ho);
+                let n = (r1 - r0) * wo;
+                self.im2col(x, h, w, wo, r0, r1, &mut cols[..kk * n], true);
+                gemm(
+                    self.cout,
+                    n,
+                    kk,
+                    &self.w,
+                    kk,
+                    &cols[..kk * n],
+                    n,
+                    &mut out[r0 * wo..],
+                    hw,
+                );
+                r0 = r1;
             }
         }
         if residual.is_some() || relu {
@@ -416,26 +467,56 @@ impl<T: Real> ConvBn<T> {
     }
 }
 
+/// `row = relu?(row (+ res))`, elementwise in index order.
+fn finish_row<T: Real>(row: &mut [T], res: Option<&[T]>, relu: bool) {
+    if let Some(r) = res {
+        for (v, &rv) in row.iter_mut().zip(r) {
+            *v += rv;
+        }
+    }
+    if relu {
+        let z = T::zero();
+        for v in row.iter_mut() {
+            // NaN (and -0.0) pass through (as in torch.relu); validated
+            // inputs never produce a NaN, and the outputs are checked
+            // finite. A select, not a branch, so the loop vectorises.
+            *v = if *v < z { z } else { *v };
+        }
+    }
+}
+
 /// `out[c, :] = relu?(out[c, :] (+ residual[c, :]))`, parallel over
 /// channels.
 fn epilogue<T: Real>(out: &mut [T], hw: usize, residual: Option<&[T]>, relu: bool) {
     out.par_chunks_mut(hw).enumerate().for_each(|(c, row)| {
-        if let Some(res) = residual {
-            let r = &res[c * hw..(c + 1) * hw];
-            for (v, &rv) in row.iter_mut().zip(r) {
-                *v += rv;
-            }
-        }
-        if relu {
-            for v in row.iter_mut() {
-                // NaN propagates (as in torch.relu); validated inputs never
-                // produce one, and the outputs are checked finite.
-                if *v < T::zero() {
-                    *v = T::zero();
-                }
-            }
-        }
+        finish_row(row, residual.map(|r| &r[c * hw..(c + 1) * hw]), relu);
     });
+}
+
+thread_local! {
+    /// Per-thread im2col scratch (8-byte aligned storage), reused across
+    /// tasks and layers so chunks are not reallocated and page-faulted.
+    static SCRATCH: std::cell::RefCell<Vec<f64>> = const { std::cell::RefCell::new(Vec::new()) };
+}
+
+/// Run `f` on a scratch slice of `len` elements of `T` (stale contents:
+/// the caller overwrites every element before reading). Falls back to a
+/// fresh zeroed buffer if the thread's scratch is already borrowed.
+fn with_scratch<T: Real, R>(len: usize, f: impl FnOnce(&mut [T]) -> R) -> R {
+    const { assert!(std::mem::size_of::<T>() <= 8 && std::mem::align_of::<T>() <= 8) };
+    SCRATCH.with(|cell| match cell.try_borrow_mut() {
+        Ok(mut buf) => {
+            let need = (len * std::mem::size_of::<T>()).div_ceil(8);
+            if buf.len() < need {
+                buf.resize(need, 0.0);
+            }
+            // SAFETY: the f64 storage is 8-aligned and covers `len` values
+            // of `T` (f32 or f64: every bit pattern is a valid value).
+            let s = unsafe { std::slice::from_raw_parts_mut(buf.as_mut_ptr() as *mut T, len) };
+            f(s)
+        }
+        Err(_) => f(&mut vec![T::zero(); len]),
+    })
 }
 
 /// Max-pool 3x3, stride 2, padding 1 over one sample (`c x h x w`):
@@ -454,13 +535,12 @@ pub fn maxpool3s2<T: Real>(x: &[T], c: usize, h: usize, w: usize) -> (Vec<T>, us
                 for ox in 0..wo {
                     let x0 = (ox * 2).saturating_sub(1);
                     let x1 = (ox * 2 + 2).min(w);
+                    // Same scan order as before (row-major over the
+                    // window, first element wins ties), as selects.
                     let mut m = src[y0 * w + x0];
                     for yy in y0..y1 {
-                        for xx in x0..x1 {
-                            let v = src[yy * w + xx];
-                            if v > m {
-                                m = v;
-                            }
+                        for &v in &src[yy * w + x0..yy * w + x1] {
+                            m = if v > m { v } else { m };
                         }
                     }
                     dst[oy * wo + ox] = m;
