@@ -451,6 +451,16 @@ impl<T: Real> ConvBn<T> {
                     let x0 = lo * s + kx - p;
                     if s == 1 {
                         row[lo..hi].copy_from_slice(&srow[x0..x0 + (hi - lo)]);
+                    } else if s == 2 {
+                        // Pairs (even, odd) then the last even element: a
+                        // bounds-check-free gather the compiler vectorises.
+                        let cnt = hi - lo;
+                        let src = &srow[x0..x0 + 2 * (cnt - 1) + 1];
+                        let dst = &mut row[lo..hi];
+                        for (d, pair) in dst[..cnt - 1].iter_mut().zip(src.chunks_exact(2)) {
+                            *d = pair[0];
+                        }
+                        dst[cnt - 1] = src[2 * (cnt - 1)];
                     } else {
                         for (d, &v) in row[lo..hi].iter_mut().zip(srow[x0..].iter().step_by(s)) {
                             *d = v;
