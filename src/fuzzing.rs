@@ -183,7 +183,10 @@ pub fn predictions(data: &[u8]) -> Result<()> {
         .collect();
     let back = crate::eval::parse_predictions(&again, "round-trip")?;
     if back.len() != entries.len() {
-        return Err(Error::invalid("predictions round trip", "entry count changed"));
+        return Err(Error::invalid(
+            "predictions round trip",
+            "entry count changed",
+        ));
     }
     Ok(())
 }

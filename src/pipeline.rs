@@ -356,6 +356,7 @@ impl<T: Real + IntoDumpData> Pipeline<T> {
         );
         d.meta
             .insert("dtype".into(), Value::String(T::DTYPE.into()));
+        d.meta.insert("cpu".into(), Value::String(cpu_features()));
     }
 
     /// Run from `theta^0` (SPEC 4.1) for the configured iterations.
