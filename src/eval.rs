@@ -64,21 +64,7 @@ pub struct PredictionEntry {
 }
 
 fn json_num(v: &Value, what: &str) -> Result<f64> {
-    match v {
-        Value::Number(n) => n
-            .as_f64()
-            .filter(|x| x.is_finite())
-            .ok_or_else(|| Error::non_finite(what.to_string())),
-        Value::String(s)
-            if matches!(
-                s.to_ascii_lowercase().as_str(),
-                "nan" | "inf" | "-inf" | "infinity" | "-infinity"
-            ) =>
-        {
-            Err(Error::non_finite(what.to_string()))
-        }
-        _ => Err(Error::invalid(what.to_string(), "expected a number")),
-    }
+    crate::dataset::json_number(v, what)
 }
 
 fn json_matrix(v: &Value, rows: usize, cols: usize, what: &str) -> Result<Vec<Vec<f64>>> {

@@ -235,27 +235,8 @@ impl RenderOutput {
     }
 }
 
-/// Write `bytes` to `path` through a temporary sibling file and a rename, so
-/// that no half-written file is ever visible under `path`.
-pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    let tmp = temp_sibling(path);
-    std::fs::write(&tmp, bytes).map_err(|e| {
-        let _ = std::fs::remove_file(&tmp);
-        Error::io(path, e)
-    })?;
-    std::fs::rename(&tmp, path).map_err(|e| {
-        let _ = std::fs::remove_file(&tmp);
-        Error::io(path, e)
-    })
-}
-
-fn temp_sibling(path: &Path) -> std::path::PathBuf {
-    let name = path
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_else(|| "out".into());
-    path.with_file_name(format!(".{name}.tmp{}", std::process::id()))
-}
+/// Atomic file writes (temporary sibling + rename), shared with the dumps.
+pub use crate::dump::write_atomic;
 
 fn write_png(path: &Path, w: usize, h: usize, color: image::ColorType, data: &[u8]) -> Result<()> {
     let mut buf = Vec::new();

@@ -119,23 +119,7 @@ impl Ctx<'_> {
     }
 
     fn num_of(&self, v: &Value, what: &str) -> Result<f64> {
-        // serde_json cannot hold NaN/inf; a string such as "NaN" is rejected
-        // as non-finite so the message says what is wrong.
-        match v {
-            Value::Number(n) => n
-                .as_f64()
-                .filter(|x| x.is_finite())
-                .ok_or_else(|| Error::non_finite(what.to_string())),
-            Value::String(s)
-                if matches!(
-                    s.to_ascii_lowercase().as_str(),
-                    "nan" | "inf" | "-inf" | "infinity" | "-infinity"
-                ) =>
-            {
-                Err(Error::non_finite(what.to_string()))
-            }
-            _ => Err(Error::invalid(what.to_string(), "expected a number")),
-        }
+        json_number(v, what)
     }
 
     pub(crate) fn num(&self, v: &Value, key: &str) -> Result<f64> {
@@ -227,4 +211,25 @@ pub(crate) fn rz_pi_mat(m: &[[f64; 3]; 3]) -> [[f64; 3]; 3] {
 /// `Rz(pi) v` (exact).
 pub(crate) fn rz_pi_vec(v: &[f64; 3]) -> [f64; 3] {
     [-v[0], -v[1], v[2]]
+}
+
+/// A finite JSON number; `"NaN"`/`"inf"` strings (serde_json cannot hold
+/// NaN or infinity) are reported as non-finite so the message says what is
+/// wrong. `what` names the entry and key.
+pub(crate) fn json_number(v: &Value, what: &str) -> Result<f64> {
+    match v {
+        Value::Number(n) => n
+            .as_f64()
+            .filter(|x| x.is_finite())
+            .ok_or_else(|| Error::non_finite(what.to_string())),
+        Value::String(s)
+            if matches!(
+                s.to_ascii_lowercase().as_str(),
+                "nan" | "inf" | "-inf" | "infinity" | "-infinity"
+            ) =>
+        {
+            Err(Error::non_finite(what.to_string()))
+        }
+        _ => Err(Error::invalid(what.to_string(), "expected a number")),
+    }
 }
