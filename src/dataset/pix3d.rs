@@ -96,19 +96,7 @@ pub fn load(
     classes: &[String],
     test_list: Option<&Path>,
 ) -> Result<Dataset> {
-    let classes: Vec<String> = if classes.is_empty() {
-        CLASSES.iter().map(|s| s.to_string()).collect()
-    } else {
-        classes.to_vec()
-    };
-    for c in &classes {
-        if !CLASSES.contains(&c.as_str()) {
-            return Err(Error::invalid(
-                "pix3d class",
-                format!("'{c}' (known: {})", CLASSES.join(", ")),
-            ));
-        }
-    }
+    let classes = resolve_classes(classes)?;
     let file = json.display().to_string();
     let text = read_text(json)?;
     let test_text = match test_list {
@@ -134,19 +122,7 @@ pub fn parse(
     classes: &[String],
     test_list: Option<(&str, &str)>,
 ) -> Result<Dataset> {
-    let classes: Vec<String> = if classes.is_empty() {
-        CLASSES.iter().map(|s| s.to_string()).collect()
-    } else {
-        classes.to_vec()
-    };
-    for c in &classes {
-        if !CLASSES.contains(&c.as_str()) {
-            return Err(Error::invalid(
-                "pix3d class",
-                format!("'{c}' (known: {})", CLASSES.join(", ")),
-            ));
-        }
-    }
+    let classes = resolve_classes(classes)?;
     let file = file.to_string();
     let v: Value = serde_json::from_str(&text).map_err(|e| Error::format(&file, e.to_string()))?;
     let entries = v
@@ -293,4 +269,23 @@ fn sample(ctx: &Ctx, e: &Value, root: &Path, class: &str) -> Result<Sample> {
         },
         image_size: (h, w),
     })
+}
+
+/// The requested classes (empty = all four), each checked against
+/// [`CLASSES`].
+fn resolve_classes(classes: &[String]) -> Result<Vec<String>> {
+    let classes: Vec<String> = if classes.is_empty() {
+        CLASSES.iter().map(|s| s.to_string()).collect()
+    } else {
+        classes.to_vec()
+    };
+    for c in &classes {
+        if !CLASSES.contains(&c.as_str()) {
+            return Err(Error::invalid(
+                "pix3d class",
+                format!("'{c}' (known: {})", CLASSES.join(", ")),
+            ));
+        }
+    }
+    Ok(classes)
 }
