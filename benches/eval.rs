@@ -5,7 +5,7 @@
 use std::sync::Arc;
 
 use criterion::{criterion_group, criterion_main, Criterion};
-use focalpose::dataset::{Dataset, Sample};
+use focalpose::eval::datasets::{Dataset, Sample};
 use focalpose::eval::{score_predictions, MeshCache, PredictionEntry};
 use focalpose::mesh::Mesh;
 use focalpose::{BBox, Intrinsics, Pose};

@@ -9,7 +9,7 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use criterion::Criterion;
-use focalpose::demo::{
+use focalpose::synth::demo::{
     demo_case, demo_weights, observation, WEIGHT_SEED_COARSE, WEIGHT_SEED_REFINER,
 };
 use focalpose::pipeline::{DumpLevel, NetworkPredictor, Pipeline};

@@ -14,14 +14,14 @@
 
 use std::path::Path;
 
-use crate::compare::{compare, Tolerances};
+use crate::dump::compare::{compare, Tolerances};
 use crate::dump::Dump;
-use crate::limits::Limits;
-use crate::mesh::{LoadOptions, Mesh};
-use crate::picture::Picture;
-use crate::resnet::pth::read_torch_zip_limited;
-use crate::resnet::weights::parse_safetensors_limited;
-use crate::resnet::StateDict;
+use crate::base::limits::Limits;
+use crate::io::mesh::{LoadOptions, Mesh};
+use crate::io::picture::Picture;
+use crate::io::pth::read_torch_zip_limited;
+use crate::io::checkpoint::parse_safetensors_limited;
+use crate::stages::network::StateDict;
 use crate::{Error, Result};
 
 /// Separator between the files of a multi-file fuzz input.
@@ -91,7 +91,7 @@ pub fn image(data: &[u8]) -> Result<()> {
     let p = Picture::from_bytes_limited(data, "fuzz.img", l.max_image_pixels, &l)?;
     let t = p.to_tensor::<f32>();
     debug_assert_eq!(t.len(), 3 * p.width * p.height);
-    crate::mesh::decode_texture(data, "fuzz.tex", l.max_texture_pixels)?;
+    crate::io::mesh::decode_texture(data, "fuzz.tex", l.max_texture_pixels)?;
     Ok(())
 }
 
@@ -199,13 +199,13 @@ pub fn dataset(data: &[u8]) -> Result<()> {
     let test = parts.get(1).map(|t| String::from_utf8_lossy(t));
     let root = Path::new("root");
     let mut results = Vec::new();
-    let r = crate::dataset::pix3d::parse(root, &text, "pix3d.json", &[], None);
+    let r = crate::eval::datasets::pix3d::parse(root, &text, "pix3d.json", &[], None);
     if let Ok(d) = &r {
         d.shard(0, 3)?;
     }
     results.push(r.map(|_| ()));
     if let Some(t) = &test {
-        let r = crate::dataset::pix3d::parse(
+        let r = crate::eval::datasets::pix3d::parse(
             root,
             &text,
             "pix3d.json",
@@ -214,7 +214,7 @@ pub fn dataset(data: &[u8]) -> Result<()> {
         );
         results.push(r.map(|_| ()));
     }
-    let r = crate::dataset::cars::parse(root, &text, "cars.jsonl", "stanfordcars3d");
+    let r = crate::eval::datasets::cars::parse(root, &text, "cars.jsonl", "stanfordcars3d");
     if let Ok(d) = &r {
         d.shard(1, 2)?;
     }

@@ -1,43 +1,103 @@
 //! `focalpose`: a deterministic CPU reference implementation (an oracle) of
 //! FocalPose, "Focal Length and Object Pose Estimation via Render and
-//! Compare" (CVPR 2022). The contract is `SPEC.md` (shared with the project);
-//! see `ARCHITECTURE.md` for the code map and invariants.
+//! Compare" (CVPR 2022). The contract is `docs/spec.md`; `ARCHITECTURE.md`
+//! has the code map, the dependency rule and the invariants.
 //!
 //! Data flows one way: mesh + image -> [`crop`] -> [`render`] -> [`resnet`]
 //! -> [`update`] -> next iteration.
 
-pub mod cli;
-pub mod compare;
-pub mod config;
-pub mod crop;
-pub mod dataset;
-pub mod demo;
-pub mod dump;
-pub mod error;
-pub mod eval;
-pub mod fuzzing;
-pub mod geometry;
-pub mod init;
-pub mod limits;
-pub mod losses;
-pub mod mesh;
-pub mod metrics;
-pub mod nprandom;
-pub mod overlay;
-pub mod picture;
-pub mod pipeline;
-pub mod plots;
-pub mod preprocess;
-pub mod real;
-pub mod render;
-pub mod report;
-pub mod resnet;
-pub mod synth_dataset;
-pub mod tensor;
-pub mod update;
+mod base;
+mod io;
+mod stages;
 
-pub use config::{Config, Dataset, Profile};
-pub use error::{Error, Result};
-pub use geometry::{BBox, Intrinsics, Pose};
-pub use real::Real;
-pub use tensor::Tensor;
+pub mod dump;
+pub mod eval;
+pub mod pipeline;
+pub mod synth;
+
+#[doc(hidden)]
+pub mod cli;
+#[doc(hidden)]
+pub mod fuzzing;
+
+pub use base::config::{Config, Dataset, Profile};
+pub use base::error::{Error, Result};
+pub use base::geometry::{BBox, Intrinsics, Pose};
+pub use base::real::Real;
+pub use base::tensor::Tensor;
+
+// The public surface, one module per stage (named after what it computes),
+// re-exporting the layer that implements it.
+
+/// Run configuration: profiles and every switch (docs/spec.md section 1).
+pub mod config {
+    pub use crate::base::config::*;
+}
+/// Typed errors.
+pub mod error {
+    pub use crate::base::error::*;
+}
+/// Poses, intrinsics, boxes, 3x3 algebra and projection (docs/spec.md 4.2).
+pub mod geometry {
+    pub use crate::base::geometry::*;
+}
+/// numpy's legacy `RandomState` and the release point subset (docs/spec.md 2).
+pub mod nprandom {
+    pub use crate::base::nprandom::*;
+}
+/// Resource limits for untrusted input (`FOCALPOSE_LIMITS`).
+pub mod limits {
+    pub use crate::base::limits::*;
+}
+/// The scalar trait (f32, f64).
+pub mod real {
+    pub use crate::base::real::*;
+}
+/// Dense row-major tensors.
+pub mod tensor {
+    pub use crate::base::tensor::*;
+}
+/// Image files (PNG, JPEG) and RGB pictures.
+pub mod picture {
+    pub use crate::io::picture::*;
+}
+/// OBJ/MTL meshes and textures.
+pub mod mesh {
+    pub use crate::io::mesh::*;
+}
+/// Initialisation `theta^0` (docs/spec.md 4.1).
+pub mod init {
+    pub use crate::stages::init::*;
+}
+/// DeepIM crop box, crop intrinsics, roi_align (docs/spec.md 4.2-4.3).
+pub mod crop {
+    pub use crate::stages::crop::*;
+}
+/// The reference renderer (docs/spec.md 4.4).
+pub mod render {
+    pub use crate::stages::render::*;
+}
+/// The ResNet forward pass on faer and its weights (docs/spec.md 3).
+pub mod resnet {
+    pub use crate::stages::network::*;
+    /// Checkpoints and safetensors files.
+    pub mod weights {
+        pub use crate::io::checkpoint::*;
+    }
+    /// `torch.save` checkpoints (zip + pickle, never executed).
+    pub mod pth {
+        pub use crate::io::pth::*;
+    }
+}
+/// The update rules and their inverse (docs/spec.md 4.5).
+pub mod update {
+    pub use crate::stages::update::*;
+}
+/// Training-loss forward values (docs/spec.md 5).
+pub mod losses {
+    pub use crate::stages::losses::*;
+}
+/// Release preprocessing to the dataset's full size (docs/spec.md 6).
+pub mod preprocess {
+    pub use crate::stages::preprocess::*;
+}

@@ -2,7 +2,7 @@
 
 use std::path::PathBuf;
 
-use crate::compare::{compare, Stage, Tolerance, Tolerances};
+use crate::dump::compare::{compare, Stage, Tolerance, Tolerances};
 use crate::dump::Dump;
 use crate::{Error, Result};
 
@@ -73,11 +73,11 @@ pub fn run(args: CompareArgs) -> Result<i32> {
     let b = Dump::read(&args.b)?;
     let report = compare(&a, &b, &tols);
     if let Some(dir) = &args.report {
-        let labels = crate::report::ReportLabels {
+        let labels = crate::dump::report::ReportLabels {
             a: args.a.display().to_string(),
             b: args.b.display().to_string(),
         };
-        let files = crate::report::write_report(dir, &a, &b, &report, &labels)?;
+        let files = crate::dump::report::write_report(dir, &a, &b, &report, &labels)?;
         eprintln!("report: {}", files.index.display());
     }
     if args.json {

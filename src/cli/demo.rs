@@ -1,8 +1,8 @@
-//! `focalpose demo`: the embedded default case (see [`crate::demo`]).
+//! `focalpose demo`: the embedded default case (see [`crate::synth::demo`]).
 
 use std::path::PathBuf;
 
-use crate::demo::{golden_dump_path, network_run, run_demo};
+use crate::synth::demo::{golden_dump_path, network_run, run_demo};
 use crate::pipeline::DumpLevel;
 use crate::Result;
 
@@ -22,7 +22,7 @@ pub struct DemoArgs {
 /// Run; exit status 0 when the golden check passes, 1 when it does not.
 pub fn run(args: DemoArgs) -> Result<i32> {
     if args.write_golden {
-        let case = crate::demo::demo_case()?;
+        let case = crate::synth::demo::demo_case()?;
         let r = network_run(&case, DumpLevel::Geometry)?;
         let path = golden_dump_path();
         r.dump.write(&path)?;

@@ -7,8 +7,8 @@ use std::path::PathBuf;
 
 use clap::Args;
 
-use crate::config::{Config, Dataset as DsKind};
-use crate::dataset::{cars, pix3d, Dataset};
+use crate::base::config::{Config, Dataset as DsKind};
+use crate::eval::datasets::{cars, pix3d, Dataset};
 use crate::eval::*;
 use crate::{Error, Result};
 
@@ -102,7 +102,7 @@ fn load_dataset(a: &EvalArgs) -> Result<(Dataset, MeshLocator, DsKind)> {
     };
     if let Some(n) = demo {
         let root = a.out.join("demo_dataset");
-        let json = crate::synth_dataset::write_demo_dataset(&root, n)?;
+        let json = crate::synth::writer::write_demo_dataset(&root, n)?;
         let ds = pix3d::load(&root, &json, &[], None)?;
         return Ok((ds, MeshLocator::Pix3d, DsKind::Pix3d));
     }
@@ -149,7 +149,7 @@ fn finish(
     if let Some(t) = &t {
         print!("{}", table_markdown(t));
         if a.plots {
-            crate::plots::write_all(res, &a.out.join("plots"))?;
+            crate::eval::plots::write_all(res, &a.out.join("plots"))?;
         }
     }
     for f in &res.failures {

@@ -2,8 +2,8 @@
 //! for scripted checks; writes `outputs`, `features` and, with `--taps`,
 //! `net/layer1` .. `net/layer4` (SPEC 9 names) in the input's precision.
 
-use crate::resnet::weights::{read_safetensors, write_safetensors, AnyTensor};
-use crate::resnet::{FocalPoseNet, ResNetConfig, StateDict};
+use crate::io::checkpoint::{read_safetensors, write_safetensors, AnyTensor};
+use crate::stages::network::{FocalPoseNet, ResNetConfig, StateDict};
 use crate::{Error, Real, Result, Tensor};
 use std::path::PathBuf;
 

@@ -55,7 +55,7 @@ pub mod parsers {
 pub fn main() -> i32 {
     // A malformed FOCALPOSE_LIMITS is bad input (exit 2), not a silent
     // fallback to the defaults.
-    if let Err(e) = crate::limits::Limits::from_env() {
+    if let Err(e) = crate::base::limits::Limits::from_env() {
         eprintln!("error: {e}");
         return 2;
     }

@@ -7,9 +7,9 @@ use std::sync::Arc;
 
 use clap::Args;
 
-use crate::geometry::{Intrinsics, Pose};
-use crate::mesh::{LoadOptions, Mesh};
-use crate::render::{write_atomic, RenderOutput, RenderParams, Renderer};
+use crate::base::geometry::{Intrinsics, Pose};
+use crate::io::mesh::{LoadOptions, Mesh};
+use crate::stages::render::{write_atomic, RenderOutput, RenderParams, Renderer};
 use crate::{Error, Result};
 
 /// Arguments of `focalpose render`.
@@ -64,7 +64,7 @@ pub fn numbers(what: &str, s: &str, n: usize) -> Result<Vec<f64>> {
             format!("{} in {s:?}", v.len()),
         ));
     }
-    crate::error::ensure_finite(what, &v)?;
+    crate::base::error::ensure_finite(what, &v)?;
     Ok(v)
 }
 
@@ -74,9 +74,9 @@ pub fn size(s: &str) -> Result<(usize, usize)> {
     let h = h.trim().parse::<usize>().map_err(|_| bad())?;
     let w = w.trim().parse::<usize>().map_err(|_| bad())?;
     // Bound each side before anything multiplies them (limits.rs).
-    let max = crate::limits::Limits::global().max_render_side;
+    let max = crate::base::limits::Limits::global().max_render_side;
     for (name, v) in [("H", h), ("W", w)] {
-        crate::limits::Limits::check(format!("--size {name}"), max, v as u64)?;
+        crate::base::limits::Limits::check(format!("--size {name}"), max, v as u64)?;
     }
     Ok((h, w))
 }

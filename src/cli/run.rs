@@ -6,16 +6,16 @@ use std::sync::Arc;
 use serde_json::{json, Value};
 
 use super::args::{check_output, parse_numbers};
-use crate::config::{Config, Dataset, Profile};
+use crate::base::config::{Config, Dataset, Profile};
 use crate::dump::{Dump, IntoDumpData};
-use crate::mesh::{LoadOptions, Mesh};
-use crate::picture::Picture;
+use crate::io::mesh::{LoadOptions, Mesh};
+use crate::io::picture::Picture;
 use crate::pipeline::{
     DumpLevel, NetworkPredictor, Observation, OraclePredictor, Pipeline, Predictor,
     ReplayPredictor, RunResult, StageKind,
 };
-use crate::render::Renderer;
-use crate::resnet::{FocalPoseNet, ResNetConfig, StateDict};
+use crate::stages::render::Renderer;
+use crate::stages::network::{FocalPoseNet, ResNetConfig, StateDict};
 use crate::{BBox, Error, Intrinsics, Pose, Real, Result};
 
 /// Network architectures `--arch` accepts.
@@ -233,7 +233,7 @@ pub fn write_overlay<T: Real>(
     gt: Option<(Pose<f64>, Intrinsics<f64>)>,
 ) -> Result<()> {
     let draw = |pose: Pose<f64>, k: Intrinsics<f64>| -> Result<Picture> {
-        let rend = renderer.render(&crate::render::RenderParams {
+        let rend = renderer.render(&crate::stages::render::RenderParams {
             height: picture.height,
             width: picture.width,
             k,
@@ -241,11 +241,11 @@ pub fn write_overlay<T: Real>(
             offset,
             supersample: 1,
         })?;
-        crate::overlay::overlay(
+        crate::synth::overlay::overlay(
             picture,
             &rend,
             0.6,
-            &[(*bbox, crate::overlay::colors::BOX_INPUT)],
+            &[(*bbox, crate::synth::overlay::colors::BOX_INPUT)],
         )
     };
     let mut panels = vec![picture.clone()];
@@ -253,7 +253,7 @@ pub fn write_overlay<T: Real>(
         panels.push(draw(p, k)?);
     }
     panels.push(draw(r.pose.cast(), r.k.cast())?);
-    crate::overlay::panel(&panels)?.save_png(path)
+    crate::synth::overlay::panel(&panels)?.save_png(path)
 }
 
 fn run_typed<T: Real + IntoDumpData>(
@@ -396,7 +396,7 @@ pub fn run(args: RunArgs) -> Result<i32> {
     if (picture.height, picture.width) != target {
         // SPEC 6 preprocessing to the dataset's full-image size; the box
         // follows the same affine map as the intrinsics.
-        let pre = crate::preprocess::release_preprocess(&picture, None, &k_given, target)?;
+        let pre = crate::stages::preprocess::release_preprocess(&picture, None, &k_given, target)?;
         let map = |u: f64, c0: f64, f0: f64, c1: f64, f1: f64| (u - c0) * (f1 / f0) + c1;
         let k1 = pre.k;
         bbox = BBox::new(

@@ -7,7 +7,7 @@ use std::path::PathBuf;
 
 use clap::Args;
 
-use crate::synth_dataset::{sample_scenes, write_pix3d_indexed, SynthMesh};
+use crate::synth::writer::{sample_scenes, write_pix3d_indexed, SynthMesh};
 use crate::{Error, Result};
 
 /// Arguments of `focalpose synth`.
@@ -54,7 +54,7 @@ fn parse_mesh(s: &str, i: usize) -> Result<SynthMesh> {
 pub fn run(a: SynthArgs) -> Result<i32> {
     let meshes: Vec<SynthMesh> = if a.mesh.is_empty() {
         vec![SynthMesh {
-            obj: crate::demo::demo_mesh_path(),
+            obj: crate::synth::demo::demo_mesh_path(),
             category: "chair".into(),
             name: "toy_chair".into(),
         }]

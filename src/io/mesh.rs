@@ -1,0 +1,569 @@
+//! Meshes: OBJ + MTL + textures, loaded with `tobj` (SPEC 2 "Mesh": triangulate,
+//! single index, triangle id = file order after triangulation) and a mesh
+//! database that loads each mesh once and caches its renderer (its BVH),
+//! SPEC 4.4.
+//!
+//! Positions and UVs are parsed by `tobj` as `f32` and widened exactly to
+//! `f64`; every later stage works on these `f64` values.
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use crate::base::limits::Limits;
+use crate::stages::render::Renderer;
+use crate::io::checkpoint::read_file_bounded_by;
+use crate::{Error, Result};
+
+/// A decoded RGB texture (no sRGB conversion: texels are used as `u8 / 255`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Texture {
+    /// Width in texels.
+    pub width: usize,
+    /// Height in texels.
+    pub height: usize,
+    /// Row-major texels, 3 bytes (R, G, B) each; row 0 is the top of the image.
+    pub rgb: Vec<u8>,
+}
+
+impl Texture {
+    /// A validated texture: `width, height > 0` and `rgb.len() == 3 width height`.
+    pub fn new(width: usize, height: usize, rgb: Vec<u8>) -> Result<Texture> {
+        let t = Texture { width, height, rgb };
+        t.validate("texture")?;
+        Ok(t)
+    }
+
+    fn validate(&self, what: &str) -> Result<()> {
+        if self.width == 0 || self.height == 0 {
+            return Err(Error::invalid(
+                what,
+                format!("zero-size texture {}x{}", self.width, self.height),
+            ));
+        }
+        let n = self
+            .width
+            .checked_mul(self.height)
+            .and_then(|n| n.checked_mul(3));
+        if n != Some(self.rgb.len()) {
+            return Err(Error::shape(
+                what,
+                format!("{}x{}x3 bytes", self.height, self.width),
+                format!("{} bytes", self.rgb.len()),
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// A material: diffuse colour `Kd` and/or diffuse texture `map_Kd`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Material {
+    /// Material name (from the MTL file).
+    pub name: String,
+    /// `Kd`, linear RGB in [0, 1] (not clamped here; shading clamps).
+    pub kd: Option<[f64; 3]>,
+    /// Decoded `map_Kd` texture.
+    pub texture: Option<Arc<Texture>>,
+}
+
+/// A triangle mesh in object space (metres).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Mesh {
+    /// Vertex positions.
+    pub positions: Vec<[f64; 3]>,
+    /// Per-vertex texture coordinates (OBJ convention, v up); empty if none.
+    pub uvs: Vec<[f64; 2]>,
+    /// Vertex indices per triangle; the index in this list is the triangle id.
+    pub triangles: Vec<[u32; 3]>,
+    /// Material index per triangle (`None`: no material, rendered white).
+    pub triangle_material: Vec<Option<u32>>,
+    /// Materials referenced by `triangle_material`.
+    pub materials: Vec<Material>,
+}
+
+/// Options and resource limits for [`Mesh::load_obj`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct LoadOptions {
+    /// A missing or undecodable `map_Kd` texture falls back to the material's
+    /// `Kd` (a warning is printed to stderr) instead of being an error.
+    pub texture_fallback_to_kd: bool,
+    /// Largest accepted triangle count (after triangulation).
+    pub max_triangles: usize,
+    /// Largest accepted texture size, in texels (checked before decoding).
+    pub max_texture_pixels: u64,
+}
+
+impl Default for LoadOptions {
+    /// No fallback; triangle and texel limits from [`Limits::global`]
+    /// (defaults 20 M triangles, 64 M texels).
+    fn default() -> Self {
+        let l = Limits::global();
+        LoadOptions {
+            texture_fallback_to_kd: false,
+            max_triangles: usize::try_from(l.max_triangles).unwrap_or(usize::MAX),
+            max_texture_pixels: l.max_texture_pixels,
+        }
+    }
+}
+
+impl Mesh {
+    /// Load an OBJ file (and its MTL and `map_Kd` textures, resolved relative
+    /// to the OBJ's directory) with `tobj` (triangulate, single index).
+    ///
+    /// Errors: unreadable or malformed OBJ/MTL ([`Error::Format`] naming the
+    /// file), missing texture (unless `opts.texture_fallback_to_kd`), NaN or
+    /// infinite coordinates, out-of-range indices, no triangles, limits
+    /// (file sizes are bounded by [`Limits::global`]).
+    pub fn load_obj(path: &Path, opts: &LoadOptions) -> Result<Mesh> {
+        let name = path.display().to_string();
+        if !path.is_file() {
+            return Err(Error::io(
+                path,
+                std::io::Error::new(std::io::ErrorKind::NotFound, "OBJ file not found"),
+            ));
+        }
+        let max_bytes = Limits::global().max_file_bytes;
+        let obj = read_file_bounded_by(path, max_bytes)?;
+        let dir = path.parent().map(Path::to_path_buf).unwrap_or_default();
+        let read_mtl = |p: &Path| read_file_bounded_by(&dir.join(p), max_bytes);
+        let read_tex = |t: &str| load_texture(&dir.join(t), opts.max_texture_pixels);
+        Self::load_obj_with(&obj, &name, opts, &read_mtl, &read_tex)
+    }
+
+    /// [`Mesh::load_obj`] from bytes in memory (the fuzzing entry point):
+    /// `mtls` maps `mtllib` names to MTL bytes and `textures` maps `map_Kd`
+    /// names to encoded PNG/JPEG bytes; a name not listed is a missing file.
+    /// `source` names the OBJ in errors.
+    pub fn load_obj_from_bytes(
+        obj: &[u8],
+        mtls: &[(&str, &[u8])],
+        textures: &[(&str, &[u8])],
+        opts: &LoadOptions,
+        source: &str,
+    ) -> Result<Mesh> {
+        let missing = |what: &str| {
+            std::io::Error::new(std::io::ErrorKind::NotFound, format!("{what} not provided"))
+        };
+        let read_mtl = |p: &Path| -> Result<Vec<u8>> {
+            let key = p.to_string_lossy();
+            mtls.iter()
+                .find(|(n, _)| *n == key)
+                .map(|(_, b)| b.to_vec())
+                .ok_or_else(|| Error::io(p, missing("MTL file")))
+        };
+        let read_tex = |t: &str| -> Result<Texture> {
+            let b = textures
+                .iter()
+                .find(|(n, _)| *n == t)
+                .map(|(_, b)| *b)
+                .ok_or_else(|| Error::io(Path::new(t), missing("texture")))?;
+            decode_texture(b, t, opts.max_texture_pixels)
+        };
+        Self::load_obj_with(obj, source, opts, &read_mtl, &read_tex)
+    }
+
+    fn load_obj_with(
+        obj: &[u8],
+        name: &str,
+        opts: &LoadOptions,
+        read_mtl: &dyn Fn(&Path) -> Result<Vec<u8>>,
+        read_tex: &dyn Fn(&str) -> Result<Texture>,
+    ) -> Result<Mesh> {
+        let topts = tobj::LoadOptions {
+            triangulate: true,
+            single_index: true,
+            ignore_points: true,
+            ignore_lines: true,
+            ..Default::default()
+        };
+        // tobj's material loader can only answer a tobj error: keep ours.
+        let mtl_error: std::cell::RefCell<Option<Error>> = std::cell::RefCell::new(None);
+        let loader = |p: &Path| -> tobj::MTLLoadResult {
+            match read_mtl(p).and_then(|b| check_mtl(&b, p).map(|()| b)) {
+                Ok(b) => tobj::load_mtl_buf(&mut std::io::Cursor::new(b)),
+                Err(e) => {
+                    *mtl_error.borrow_mut() = Some(e);
+                    Err(tobj::LoadError::OpenFileFailed)
+                }
+            }
+        };
+        check_obj_indices(obj, name)?;
+        let (models, mats) = tobj::load_obj_buf(&mut std::io::Cursor::new(obj), &topts, loader)
+            .map_err(|e| Error::format(name, format!("cannot parse OBJ: {e}")))?;
+        let mats = mats.map_err(|e| match mtl_error.borrow_mut().take() {
+            Some(Error::Limit { what, limit, got }) => Error::Limit { what, limit, got },
+            Some(inner) => Error::format(
+                name,
+                format!("cannot load the MTL file(s) it references: {inner}"),
+            ),
+            None => Error::format(
+                name,
+                format!("cannot load the MTL file(s) it references: {e}"),
+            ),
+        })?;
+
+        let mut materials = Vec::with_capacity(mats.len());
+        for m in &mats {
+            let kd = m.diffuse.map(|c| c.map(|x| x as f64));
+            let mut texture = None;
+            if let Some(tex) = m
+                .diffuse_texture
+                .as_deref()
+                .filter(|s| !s.trim().is_empty())
+            {
+                match read_tex(tex.trim()) {
+                    Ok(t) => texture = Some(Arc::new(t)),
+                    Err(e) => {
+                        if opts.texture_fallback_to_kd && !matches!(e, Error::Limit { .. }) {
+                            eprintln!(
+                                "warning: material {:?} of {name}: texture unusable ({e}); using Kd",
+                                m.name
+                            );
+                        } else {
+                            return Err(e);
+                        }
+                    }
+                }
+            }
+            materials.push(Material {
+                name: m.name.clone(),
+                kd,
+                texture,
+            });
+        }
+
+        let any_uv = models.iter().any(|m| !m.mesh.texcoords.is_empty());
+        let mut positions = Vec::new();
+        let mut uvs = Vec::new();
+        let mut triangles = Vec::new();
+        let mut triangle_material = Vec::new();
+        for model in &models {
+            let m = &model.mesh;
+            if m.positions.len() % 3 != 0 || m.indices.len() % 3 != 0 {
+                return Err(Error::format(name, "model with a partial vertex or face"));
+            }
+            let nv = m.positions.len() / 3;
+            if !m.texcoords.is_empty() && m.texcoords.len() != 2 * nv {
+                return Err(Error::format(
+                    name,
+                    format!("model {:?}: texcoords do not match vertices", model.name),
+                ));
+            }
+            let base = positions.len();
+            if (base + nv) > u32::MAX as usize {
+                return Err(Error::Limit {
+                    what: format!("{name}: vertex count"),
+                    limit: u32::MAX as u64,
+                    got: (base + nv) as u64,
+                });
+            }
+            let ntri = triangles.len() + m.indices.len() / 3;
+            if ntri > opts.max_triangles {
+                return Err(Error::Limit {
+                    what: format!("{name}: triangle count"),
+                    limit: opts.max_triangles as u64,
+                    got: ntri as u64,
+                });
+            }
+            for p in m.positions.chunks_exact(3) {
+                positions.push([p[0] as f64, p[1] as f64, p[2] as f64]);
+            }
+            if any_uv {
+                if m.texcoords.is_empty() {
+                    uvs.extend(std::iter::repeat_n([0.0, 0.0], nv));
+                } else {
+                    for t in m.texcoords.chunks_exact(2) {
+                        uvs.push([t[0] as f64, t[1] as f64]);
+                    }
+                }
+            }
+            let mat = match m.material_id {
+                Some(id) if id < materials.len() => Some(id as u32),
+                Some(id) => {
+                    return Err(Error::format(
+                        name,
+                        format!("model {:?}: material index {id} out of range", model.name),
+                    ))
+                }
+                None => None,
+            };
+            for f in m.indices.chunks_exact(3) {
+                let mut tri = [0u32; 3];
+                for k in 0..3 {
+                    if f[k] as usize >= nv {
+                        return Err(Error::format(
+                            name,
+                            format!("model {:?}: vertex index {} out of range", model.name, f[k]),
+                        ));
+                    }
+                    tri[k] = (base + f[k] as usize) as u32;
+                }
+                triangles.push(tri);
+                triangle_material.push(mat);
+            }
+        }
+        Mesh::from_parts(positions, uvs, triangles, triangle_material, materials)
+            .map_err(|e| Error::format(name, e.to_string()))
+    }
+
+    /// A validated mesh from its parts (for tests and synthetic meshes).
+    ///
+    /// Checks: at least one triangle, finite positions and UVs, `uvs` empty or
+    /// one per vertex, vertex and material indices in range,
+    /// `triangle_material.len() == triangles.len()`, finite `Kd`, well-formed
+    /// textures.
+    pub fn from_parts(
+        positions: Vec<[f64; 3]>,
+        uvs: Vec<[f64; 2]>,
+        triangles: Vec<[u32; 3]>,
+        triangle_material: Vec<Option<u32>>,
+        materials: Vec<Material>,
+    ) -> Result<Mesh> {
+        let mesh = Mesh {
+            positions,
+            uvs,
+            triangles,
+            triangle_material,
+            materials,
+        };
+        mesh.validate()?;
+        Ok(mesh)
+    }
+
+    /// Check the invariants listed in [`Mesh::from_parts`] (the fields are
+    /// public, so the renderer re-checks them).
+    pub fn validate(&self) -> Result<()> {
+        let Mesh {
+            positions,
+            uvs,
+            triangles,
+            triangle_material,
+            materials,
+        } = self;
+        if triangles.is_empty() {
+            return Err(Error::invalid("mesh", "no triangles (empty mesh)"));
+        }
+        for (i, p) in positions.iter().enumerate() {
+            if !p.iter().all(|x| x.is_finite()) {
+                return Err(Error::non_finite(format!("mesh vertex {i} position {p:?}")));
+            }
+        }
+        if !uvs.is_empty() && uvs.len() != positions.len() {
+            return Err(Error::shape(
+                "mesh uvs",
+                format!("{} (one per vertex) or 0", positions.len()),
+                uvs.len().to_string(),
+            ));
+        }
+        for (i, t) in uvs.iter().enumerate() {
+            if !t.iter().all(|x| x.is_finite()) {
+                return Err(Error::non_finite(format!("mesh vertex {i} uv {t:?}")));
+            }
+        }
+        let nv = positions.len();
+        for (i, tri) in triangles.iter().enumerate() {
+            if let Some(&bad) = tri.iter().find(|&&v| v as usize >= nv) {
+                return Err(Error::invalid(
+                    "mesh triangle",
+                    format!("triangle {i} references vertex {bad}, but there are {nv} vertices"),
+                ));
+            }
+        }
+        if triangle_material.len() != triangles.len() {
+            return Err(Error::shape(
+                "mesh triangle_material",
+                triangles.len().to_string(),
+                triangle_material.len().to_string(),
+            ));
+        }
+        for (i, m) in triangle_material.iter().enumerate() {
+            if let Some(m) = m {
+                if *m as usize >= materials.len() {
+                    return Err(Error::invalid(
+                        "mesh triangle_material",
+                        format!(
+                            "triangle {i} uses material {m}, but there are {}",
+                            materials.len()
+                        ),
+                    ));
+                }
+            }
+        }
+        for m in materials {
+            if let Some(kd) = m.kd {
+                if !kd.iter().all(|x| x.is_finite()) {
+                    return Err(Error::non_finite(format!("Kd of material {:?}", m.name)));
+                }
+            }
+            if let Some(t) = &m.texture {
+                t.validate(&format!("texture of material {:?}", m.name))?;
+            }
+        }
+        Ok(())
+    }
+    /// The vertex positions (the mesh points `P` of SPEC 2).
+    pub fn vertices(&self) -> &[[f64; 3]] {
+        &self.positions
+    }
+}
+
+/// Reject face/line/point indices `tobj` 4.0.5 mishandles before it sees
+/// them: an index of 0, beyond `2^32` in magnitude, or relative (negative)
+/// past the first element parsed so far (tobj wraps or overflows on them;
+/// found by the `obj` fuzz target, regressions in `fuzz/regressions/obj/`).
+fn check_obj_indices(obj: &[u8], name: &str) -> Result<()> {
+    let mut counts = [0i64; 3]; // v, vt, vn seen so far
+    for (ln, line) in obj.split(|&b| b == b'\n').enumerate() {
+        let line = String::from_utf8_lossy(line);
+        let mut words = line.split_whitespace();
+        match words.next() {
+            Some("v") => counts[0] += 1,
+            Some("vt") => counts[1] += 1,
+            Some("vn") => counts[2] += 1,
+            Some("f" | "l" | "p") => {
+                for w in words {
+                    for (k, field) in w.split('/').enumerate().take(3) {
+                        if field.is_empty() {
+                            continue;
+                        }
+                        let Ok(x) = field.parse::<i64>() else {
+                            continue; // tobj rejects it itself
+                        };
+                        let bad = x == 0 || x.unsigned_abs() > 1 << 32 || (x < 0 && -x > counts[k]);
+                        if bad {
+                            return Err(Error::format(
+                                name,
+                                format!("line {}: index {field:?} out of range", ln + 1),
+                            ));
+                        }
+                    }
+                }
+            }
+            _ => {}
+        }
+    }
+    Ok(())
+}
+
+/// Reject MTL colour lines (`Ka`, `Kd`, `Ks`, `Ke`) with fewer than three
+/// values before `tobj` sees them: tobj 4.0.5 panics on them (found by the
+/// `obj` fuzz target; regression in `fuzz/regressions/obj/`).
+fn check_mtl(bytes: &[u8], path: &Path) -> Result<()> {
+    for (i, line) in bytes.split(|&b| b == b'\n').enumerate() {
+        let line = String::from_utf8_lossy(line);
+        let mut words = line.split_whitespace();
+        if let Some(k @ ("Ka" | "Kd" | "Ks" | "Ke")) = words.next() {
+            let n = words.take(3).count();
+            if n < 3 {
+                return Err(Error::format(
+                    path.display().to_string(),
+                    format!("line {}: {k} needs 3 values, has {n}", i + 1),
+                ));
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Decode an image file into an RGB texture, rejecting textures over
+/// `max_pixels` texels before decoding. Errors name the file.
+pub fn load_texture(path: &Path, max_pixels: u64) -> Result<Texture> {
+    let bytes = read_file_bounded_by(path, Limits::global().max_file_bytes)?;
+    decode_texture(&bytes, &path.display().to_string(), max_pixels)
+}
+
+/// Decode encoded PNG/JPEG bytes into an RGB texture (bounded as
+/// [`crate::io::picture::Picture::from_bytes_limited`]); `source` names it.
+pub fn decode_texture(bytes: &[u8], source: &str, max_pixels: u64) -> Result<Texture> {
+    let p =
+        crate::io::picture::Picture::from_bytes_limited(bytes, source, max_pixels, Limits::global())
+            .map_err(|e| match e {
+                Error::Format { path, detail } => Error::Format {
+                    path,
+                    detail: format!("texture: {detail}"),
+                },
+                Error::Limit { what, limit, got } => Error::Limit {
+                    what: what.replace("image pixels", "texture texels"),
+                    limit,
+                    got,
+                },
+                other => other,
+            })?;
+    Texture::new(p.width, p.height, p.rgb).map_err(|e| Error::format(source, e.to_string()))
+}
+
+/// A database of meshes keyed by id: each mesh is loaded once and its
+/// [`Renderer`] (with its BVH) built once and shared.
+#[derive(Debug)]
+pub struct MeshDb {
+    opts: LoadOptions,
+    renderers: HashMap<String, Arc<Renderer>>,
+    paths: HashMap<String, PathBuf>,
+}
+
+impl MeshDb {
+    /// An empty database; `opts` applies to every [`MeshDb::load`].
+    pub fn new(opts: LoadOptions) -> Self {
+        MeshDb {
+            opts,
+            renderers: HashMap::new(),
+            paths: HashMap::new(),
+        }
+    }
+
+    /// Insert an in-memory mesh under `id` (building its BVH). An existing id
+    /// is an error.
+    pub fn insert(&mut self, id: &str, mesh: Mesh) -> Result<()> {
+        if self.renderers.contains_key(id) {
+            return Err(Error::invalid(
+                "mesh id",
+                format!("{id:?} already in the database"),
+            ));
+        }
+        let r = Renderer::new(Arc::new(mesh))?;
+        self.renderers.insert(id.to_string(), Arc::new(r));
+        Ok(())
+    }
+
+    /// Load the OBJ at `path` under `id`. Loading the same id from the same
+    /// path again is a no-op (the cached mesh is kept); a different path for an
+    /// existing id is an error.
+    pub fn load(&mut self, id: &str, path: &Path) -> Result<()> {
+        if let Some(p) = self.paths.get(id) {
+            if p == path {
+                return Ok(());
+            }
+            return Err(Error::invalid(
+                "mesh id",
+                format!("{id:?} already loaded from {}", p.display()),
+            ));
+        }
+        let mesh = Mesh::load_obj(path, &self.opts)?;
+        self.insert(id, mesh)?;
+        self.paths.insert(id.to_string(), path.to_path_buf());
+        Ok(())
+    }
+
+    /// The shared renderer of mesh `id` ([`Error::Missing`] if absent).
+    pub fn renderer(&self, id: &str) -> Result<Arc<Renderer>> {
+        self.renderers
+            .get(id)
+            .cloned()
+            .ok_or_else(|| Error::Missing {
+                what: format!("mesh {id:?} in the mesh database"),
+            })
+    }
+
+    /// The mesh `id` ([`Error::Missing`] if absent).
+    pub fn mesh(&self, id: &str) -> Result<Arc<Mesh>> {
+        Ok(self.renderer(id)?.mesh_arc())
+    }
+
+    /// Ids in the database, sorted.
+    pub fn ids(&self) -> Vec<String> {
+        let mut v: Vec<String> = self.renderers.keys().cloned().collect();
+        v.sort();
+        v
+    }
+}

@@ -1,0 +1,7 @@
+//! Layer 1: reading and writing files. Bounded reads, atomic writes,
+//! safetensors, pictures, OBJ/MTL meshes, checkpoints. Depends on `base` only.
+
+pub mod checkpoint;
+pub mod mesh;
+pub mod picture;
+pub mod pth;

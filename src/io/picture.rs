@@ -1,0 +1,149 @@
+//! RGB u8 pictures: loading PNG/JPEG (observations), saving PNG atomically,
+//! and conversion to the `3 x H x W` float tensor in [0, 1] the pipeline
+//! reads (SPEC 2: fed as `u8 / 255`).
+
+use std::path::Path;
+
+use tiny_skia::{IntSize, Pixmap};
+
+use crate::base::limits::Limits;
+use crate::{Error, Real, Result, Tensor};
+
+/// Largest picture accepted from a file (pixels), checked before decoding.
+pub const MAX_PIXELS: u64 = 1 << 26;
+
+/// An RGB u8 picture, row-major, 3 bytes per pixel.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Picture {
+    pub width: usize,
+    pub height: usize,
+    pub rgb: Vec<u8>,
+}
+
+impl Picture {
+    /// From raw RGB bytes; the length must be `3 w h`.
+    pub fn new(width: usize, height: usize, rgb: Vec<u8>) -> Result<Self> {
+        if width == 0 || height == 0 || rgb.len() != 3 * width * height {
+            return Err(Error::shape(
+                "picture",
+                format!("3 x {width} x {height} bytes (non-empty)"),
+                rgb.len().to_string(),
+            ));
+        }
+        Ok(Picture { width, height, rgb })
+    }
+
+    pub(crate) fn to_pixmap(&self) -> Result<Pixmap> {
+        let mut data = Vec::with_capacity(4 * self.width * self.height);
+        for px in self.rgb.chunks_exact(3) {
+            data.extend_from_slice(&[px[0], px[1], px[2], 255]);
+        }
+        let size = IntSize::from_wh(self.width as u32, self.height as u32)
+            .ok_or_else(|| Error::invalid("picture size", "zero"))?;
+        Pixmap::from_vec(data, size).ok_or_else(|| Error::invalid("picture", "bad size"))
+    }
+
+    pub(crate) fn from_pixmap(p: &Pixmap) -> Self {
+        // Every pixel is opaque, so premultiplied equals straight RGB.
+        let rgb = p
+            .data()
+            .chunks_exact(4)
+            .flat_map(|c| [c[0], c[1], c[2]])
+            .collect();
+        Picture {
+            width: p.width() as usize,
+            height: p.height() as usize,
+            rgb,
+        }
+    }
+
+    /// Encode as PNG and write atomically.
+    pub fn save_png(&self, path: &Path) -> Result<()> {
+        let mut bytes = Vec::new();
+        let enc = image::codecs::png::PngEncoder::new(&mut bytes);
+        image::ImageEncoder::write_image(
+            enc,
+            &self.rgb,
+            self.width as u32,
+            self.height as u32,
+            image::ExtendedColorType::Rgb8,
+        )
+        .map_err(|e| Error::format(path.display().to_string(), e.to_string()))?;
+        crate::dump::write_atomic(path, &bytes)
+    }
+}
+
+impl Picture {
+    /// Load a PNG or JPEG (by content) as RGB; errors name the file. The
+    /// file size and the pixel count are bounded by [`Limits::global`]
+    /// (see [`Picture::from_bytes_limited`]).
+    pub fn load(path: &Path) -> Result<Self> {
+        let l = Limits::global();
+        let bytes = crate::io::checkpoint::read_file_bounded_by(path, l.max_file_bytes)?;
+        Self::from_bytes_limited(&bytes, &path.display().to_string(), l.max_image_pixels, l)
+    }
+
+    /// Decode PNG or JPEG bytes (format by content) as RGB with the
+    /// [`Limits::global`] image limits; `source` names the input in errors.
+    pub fn from_bytes(bytes: &[u8], source: &str) -> Result<Self> {
+        let l = Limits::global();
+        Self::from_bytes_limited(bytes, source, l.max_image_pixels, l)
+    }
+
+    /// Bounded decode: the dimensions are read from the header first and
+    /// `W * H > max_pixels` is an [`Error::Limit`] before any pixel buffer is
+    /// allocated; the decoder itself runs under [`Limits::image_limits`].
+    pub fn from_bytes_limited(
+        bytes: &[u8],
+        source: &str,
+        max_pixels: u64,
+        limits: &Limits,
+    ) -> Result<Self> {
+        // The header is read under the allocation cap only, so that a size
+        // over `max_pixels` is reported as our typed limit; the decode runs
+        // under the side caps too.
+        let reader = |sides: bool| -> Result<image::ImageReader<std::io::Cursor<&[u8]>>> {
+            let mut r = image::ImageReader::new(std::io::Cursor::new(bytes))
+                .with_guessed_format()
+                .map_err(|e| Error::format(source, format!("not a readable image: {e}")))?;
+            let mut l = limits.image_limits(max_pixels);
+            if !sides {
+                l.max_image_width = None;
+                l.max_image_height = None;
+            }
+            r.limits(l);
+            Ok(r)
+        };
+        let (w, h) = reader(false)?
+            .into_dimensions()
+            .map_err(|e| Error::format(source, format!("not a readable image: {e}")))?;
+        Limits::check(
+            format!("{source}: image pixels"),
+            max_pixels,
+            (w as u64) * (h as u64),
+        )?;
+        if w == 0 || h == 0 {
+            return Err(Error::format(source, format!("image of size {w}x{h}")));
+        }
+        let img = reader(true)?
+            .decode()
+            .map_err(|e| Error::format(source, format!("not a readable image: {e}")))?;
+        let rgb = img.to_rgb8();
+        Picture::new(rgb.width() as usize, rgb.height() as usize, rgb.into_raw())
+            .map_err(|e| Error::format(source, e.to_string()))
+    }
+
+    /// `3 x H x W` tensor of `u8 / 255`.
+    pub fn to_tensor<T: Real>(&self) -> Tensor<T> {
+        let plane = self.width * self.height;
+        let mut data = vec![T::zero(); 3 * plane];
+        let s = T::from_f64(255.0);
+        for (i, px) in self.rgb.chunks_exact(3).enumerate() {
+            for c in 0..3 {
+                data[c * plane + i] = T::from_f64(px[c] as f64) / s;
+            }
+        }
+        Tensor::from_vec(&[3, self.height, self.width], data)
+            .expect("shape matches by construction")
+    }
+}

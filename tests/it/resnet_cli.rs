@@ -1,0 +1,114 @@
+//! `focalpose forward` end to end (SPEC 3): the committed width/16
+//! `torch.save` checkpoint on a generated input reproduces the torch
+//! float32 / float64 goldens; bad input exits with status 2.
+
+use crate::support::root;
+use focalpose::resnet::generate_input;
+use focalpose::resnet::weights::{read_safetensors, write_safetensors, AnyTensor};
+use std::collections::BTreeMap;
+
+use std::process::Command;
+
+
+fn rel(a: &[f64], b: &[f64]) -> f64 {
+    let mag = b.iter().fold(0f64, |m, v| m.max(v.abs()));
+    a.iter().zip(b).fold(0f64, |m, (x, y)| m.max((x - y).abs())) / mag
+}
+
+fn f64s(t: &AnyTensor) -> Vec<f64> {
+    match t {
+        AnyTensor::F32(t) => t.data().iter().map(|&v| v as f64).collect(),
+        AnyTensor::F64(t) => t.data().to_vec(),
+        AnyTensor::I64(t) => t.data().iter().map(|&v| v as f64).collect(),
+    }
+}
+
+#[test]
+fn forward_cli_matches_golden() {
+    let dir = std::env::temp_dir().join(format!("focalpose-resnet-cli-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let x = generate_input(4, "r50_div16", &[2, 6, 96, 128]);
+    let inp = dir.join("in.safetensors");
+    write_safetensors(&inp, &[("input".into(), AnyTensor::F32(x))]).unwrap();
+    let g: BTreeMap<_, _> = read_safetensors(&root().join("golden/resnet/golden.safetensors"))
+        .expect("golden present")
+        .into_iter()
+        .collect();
+    for (flag, dn, tol) in [(None, "f32", 1e-4), (Some("--f64"), "f64", 1e-10)] {
+        let out = dir.join(format!("out-{dn}.safetensors"));
+        let mut cmd = Command::new(crate::support::EXE);
+        cmd.arg("forward")
+            .arg("--weights")
+            .arg(root().join("golden/resnet/r50_div16.pth.tar"))
+            .arg("--input")
+            .arg(&inp)
+            .arg("-o")
+            .arg(&out)
+            .args(["--width-divisor", "16", "--taps"]);
+        if let Some(f) = flag {
+            cmd.arg(f);
+        }
+        let st = cmd.status().unwrap();
+        assert!(st.success(), "{st}");
+        let res: BTreeMap<_, _> = read_safetensors(&out).unwrap().into_iter().collect();
+        for (ours, key) in [("outputs", "outputs"), ("features", "features")] {
+            let e = rel(
+                &f64s(&res[ours]),
+                &f64s(&g[&format!("r50_div16/{dn}/{key}")]),
+            );
+            assert!(e <= tol, "{dn} {ours}: {e:e}");
+        }
+        assert_eq!(res["net/layer4"].shape(), &[2, 128, 3, 4]);
+        match (&res["outputs"], dn) {
+            (AnyTensor::F32(_), "f32") | (AnyTensor::F64(_), "f64") => {}
+            _ => panic!("output dtype"),
+        }
+    }
+    // Wrong channel count: exit status 2.
+    let bad = dir.join("bad.safetensors");
+    write_safetensors(
+        &bad,
+        &[(
+            "input".into(),
+            AnyTensor::F32(generate_input(1, "bad", &[1, 3, 32, 32])),
+        )],
+    )
+    .unwrap();
+    let st = Command::new(crate::support::EXE)
+        .arg("forward")
+        .arg("--weights")
+        .arg(root().join("golden/resnet/r50_div16.pth.tar"))
+        .arg("--input")
+        .arg(&bad)
+        .arg("-o")
+        .arg(dir.join("never.safetensors"))
+        .args(["--width-divisor", "16"])
+        .status()
+        .unwrap();
+    assert_eq!(st.code(), Some(2));
+    // Input of another spatial size than required: exit status 2.
+    let st = Command::new(crate::support::EXE)
+        .arg("forward")
+        .arg("--weights")
+        .arg(root().join("golden/resnet/r50_div16.pth.tar"))
+        .arg("--input")
+        .arg(&inp)
+        .arg("-o")
+        .arg(dir.join("never.safetensors"))
+        .args(["--width-divisor", "16", "--size", "240x320"])
+        .status()
+        .unwrap();
+    assert_eq!(st.code(), Some(2));
+    // Weights for another width: exit status 2.
+    let st = Command::new(crate::support::EXE)
+        .arg("forward")
+        .arg("--weights")
+        .arg(root().join("golden/resnet/r50_div16.pth.tar"))
+        .arg("--input")
+        .arg(&inp)
+        .arg("-o")
+        .arg(dir.join("never.safetensors"))
+        .status()
+        .unwrap();
+    assert_eq!(st.code(), Some(2));
+}
