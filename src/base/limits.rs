@@ -66,16 +66,16 @@ impl Default for Limits {
     /// The documented defaults (see each field and `docs/limits.md`).
     fn default() -> Self {
         Limits {
-            max_file_bytes: crate::io::checkpoint::MAX_FILE_BYTES,
-            max_image_pixels: crate::io::picture::MAX_PIXELS,
+            max_file_bytes: 1 << 32,
+            max_image_pixels: 1 << 26,
             max_texture_pixels: 64 << 20,
             max_decode_bytes: 1 << 30,
             max_triangles: 20_000_000,
             max_tensor_elements: 1 << 28,
-            max_zip_entry_bytes: crate::io::checkpoint::MAX_FILE_BYTES,
-            max_pickle_bytes: crate::io::pth::MAX_PICKLE_BYTES,
-            max_pickle_depth: crate::io::pth::MAX_DEPTH as u64,
-            max_pickle_values: crate::io::pth::MAX_VALUES,
+            max_zip_entry_bytes: 1 << 32,
+            max_pickle_bytes: 1 << 28,
+            max_pickle_depth: 64,
+            max_pickle_values: 1 << 22,
             max_render_side: 65536,
         }
     }

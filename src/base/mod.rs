@@ -7,4 +7,5 @@ pub mod geometry;
 pub mod limits;
 pub mod nprandom;
 pub mod real;
+pub mod rng;
 pub mod tensor;

@@ -9,7 +9,9 @@ use clap::Args;
 
 use crate::base::geometry::{Intrinsics, Pose};
 use crate::io::mesh::{LoadOptions, Mesh};
-use crate::stages::render::{write_atomic, RenderOutput, RenderParams, Renderer};
+use crate::io::fs::{check_outputs, write_files_atomic};
+use crate::io::safetensors::{serialize, to_le, Data, NamedTensor};
+use crate::stages::render::{RenderOutput, RenderParams, Renderer};
 use crate::{Error, Result};
 
 /// Arguments of `focalpose render`.
@@ -115,73 +117,46 @@ pub fn npy_f64(h: usize, w: usize, data: &[f64]) -> Vec<u8> {
     let mut out = b"\x93NUMPY\x01\x00".to_vec();
     out.extend_from_slice(&(header.len() as u16).to_le_bytes());
     out.extend_from_slice(header.as_bytes());
-    for x in data {
-        out.extend_from_slice(&x.to_le_bytes());
-    }
+    out.extend_from_slice(&to_le(data, f64::to_le_bytes));
     out
 }
 
-fn safetensors_bytes(
-    path: &Path,
-    tensors: Vec<(&str, safetensors::Dtype, Vec<usize>, Vec<u8>)>,
-) -> Result<Vec<u8>> {
-    let views: Vec<(String, safetensors::tensor::TensorView<'_>)> = tensors
-        .iter()
-        .map(|(n, d, s, b)| {
-            let v = safetensors::tensor::TensorView::new(*d, s.clone(), b)
-                .map_err(|e| Error::format(path.display().to_string(), e.to_string()))?;
-            Ok((n.to_string(), v))
-        })
-        .collect::<Result<_>>()?;
-    safetensors::serialize(views, None)
-        .map_err(|e| Error::format(path.display().to_string(), e.to_string()))
+fn tensor(name: &str, shape: Vec<usize>, data: Data) -> NamedTensor {
+    NamedTensor {
+        name: name.into(),
+        shape,
+        data,
+    }
 }
 
+/// Every output encoded in memory first, then written together: a bad
+/// output path leaves no other output behind.
 fn write_outputs(a: &RenderArgs, out: &RenderOutput) -> Result<()> {
     let (h, w) = (out.height, out.width);
-    out.save_png(&a.output)?;
+    let mut files: Vec<(PathBuf, Vec<u8>)> = vec![(a.output.clone(), out.png_bytes()?)];
     if let Some(p) = &a.depth {
         let bytes = match ext(p).as_str() {
             "npy" => npy_f64(h, w, &out.depth),
-            "safetensors" => {
-                let b: Vec<u8> = out.depth.iter().flat_map(|x| x.to_le_bytes()).collect();
-                safetensors_bytes(p, vec![("depth", safetensors::Dtype::F64, vec![h, w], b)])?
-            }
-            e => {
-                return Err(Error::invalid(
-                    "--depth",
-                    format!("{}: unsupported extension {e:?} (use .npy or .safetensors; TIFF is not built in)", p.display()),
-                ))
-            }
+            _ => serialize(&[tensor("depth", vec![h, w], Data::F64(out.depth.clone()))], None)?,
         };
-        write_atomic(p, &bytes)?;
+        files.push((p.clone(), bytes));
     }
     if let Some(p) = &a.mask {
-        out.save_mask_png(p)?;
+        files.push((p.clone(), out.mask_png_bytes()?));
     }
     if let Some(p) = &a.ids {
-        let ids: Vec<u8> = out
-            .triangle_id
-            .iter()
-            .flat_map(|x| x.to_le_bytes())
-            .collect();
-        let bary: Vec<u8> = out
-            .barycentric
-            .iter()
-            .flat_map(|b| b.iter().flat_map(|x| x.to_le_bytes()))
-            .collect();
-        let depth: Vec<u8> = out.depth.iter().flat_map(|x| x.to_le_bytes()).collect();
-        let bytes = safetensors_bytes(
-            p,
-            vec![
-                ("triangle_id", safetensors::Dtype::U32, vec![h, w], ids),
-                ("barycentric", safetensors::Dtype::F64, vec![h, w, 2], bary),
-                ("depth", safetensors::Dtype::F64, vec![h, w], depth),
+        let bary: Vec<f64> = out.barycentric.iter().flat_map(|b| b.iter().copied()).collect();
+        let bytes = serialize(
+            &[
+                tensor("triangle_id", vec![h, w], Data::U32(out.triangle_id.clone())),
+                tensor("barycentric", vec![h, w, 2], Data::F64(bary)),
+                tensor("depth", vec![h, w], Data::F64(out.depth.clone())),
             ],
+            None,
         )?;
-        write_atomic(p, &bytes)?;
+        files.push((p.clone(), bytes));
     }
-    Ok(())
+    write_files_atomic(&files)
 }
 
 fn execute(a: &RenderArgs) -> Result<RenderOutput> {
@@ -207,20 +182,14 @@ fn execute(a: &RenderArgs) -> Result<RenderOutput> {
         .chain(a.mask.iter())
         .chain(a.ids.iter())
         .collect();
-    for (i, p) in outs.iter().enumerate() {
-        if outs[..i].contains(p) {
-            return Err(Error::invalid(
-                "output path",
-                format!("{} given twice", p.display()),
-            ));
-        }
-        if p.exists() && !a.force {
-            return Err(Error::invalid(
-                "output path",
-                format!("{} exists (use --force to overwrite)", p.display()),
-            ));
-        }
-    }
+    let names = ["-o", "--depth", "--mask", "--ids"];
+    let named: Vec<(&str, &Path)> = names
+        .iter()
+        .zip([Some(&a.output), a.depth.as_ref(), a.mask.as_ref(), a.ids.as_ref()])
+        .filter_map(|(n, p)| p.map(|p| (*n, p.as_path())))
+        .collect();
+    let _ = outs;
+    check_outputs(&named, &[("--mesh", a.mesh.as_path())], a.force)?;
     let opts = LoadOptions {
         texture_fallback_to_kd: a.texture_fallback,
         ..LoadOptions::default()

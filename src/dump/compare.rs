@@ -12,38 +12,7 @@ use serde::Serialize;
 
 use crate::dump::{Dump, DumpData, DumpTensor};
 
-/// Pipeline stages that carry their own default tolerance.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Stage {
-    /// Poses, intrinsics, boxes, projected points, update outputs.
-    Geometry,
-    /// The roi_align image crop.
-    Crop,
-    /// Rasterised outputs: render, mask, depth, triangle ids, net input.
-    Render,
-    /// Network activations, pooled features and the 10 outputs.
-    Network,
-}
-
-impl Stage {
-    /// The stage of a dump name (`iter03/net/layer2` -> Network).
-    pub fn of(name: &str) -> Stage {
-        let last = name.rsplit('/').next().unwrap_or(name);
-        if name.contains("/net/") || last == "features" || last == "outputs" {
-            Stage::Network
-        } else if last == "crop" {
-            Stage::Crop
-        } else if matches!(
-            last,
-            "render" | "mask" | "depth" | "triangle_id" | "net_input" | "barycentric"
-        ) {
-            Stage::Render
-        } else {
-            Stage::Geometry
-        }
-    }
-}
+pub use crate::dump::names::Stage;
 
 /// Tolerance of one stage.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
@@ -233,7 +202,7 @@ fn ulp_f64(a: f64, b: f64) -> u64 {
 
 /// Compare one pair of tensors.
 pub fn compare_tensor(a: &DumpTensor, b: &DumpTensor, tol: Tolerance) -> TensorDiff {
-    let stage = Stage::of(&a.name);
+    let stage = crate::dump::names::stage_of(&a.name);
     let mut d = TensorDiff {
         name: a.name.clone(),
         stage,
@@ -299,7 +268,7 @@ pub fn compare(a: &Dump, b: &Dump, tol: &Tolerances) -> Report {
     let mut only_in_a = Vec::new();
     for ta in a.tensors() {
         match b.get(&ta.name) {
-            Some(tb) => tensors.push(compare_tensor(ta, tb, tol.of(Stage::of(&ta.name)))),
+            Some(tb) => tensors.push(compare_tensor(ta, tb, tol.of(crate::dump::names::stage_of(&ta.name)))),
             None => only_in_a.push(ta.name.clone()),
         }
     }
@@ -325,11 +294,11 @@ mod tests {
     use super::*;
     #[test]
     fn stage_of_names() {
-        assert_eq!(Stage::of("iter01/net/layer3"), Stage::Network);
-        assert_eq!(Stage::of("iter01/outputs"), Stage::Network);
-        assert_eq!(Stage::of("iter12/crop"), Stage::Crop);
-        assert_eq!(Stage::of("iter12/render"), Stage::Render);
-        assert_eq!(Stage::of("init/TCO"), Stage::Geometry);
+        assert_eq!(crate::dump::names::stage_of("iter01/net/layer3"), Stage::Network);
+        assert_eq!(crate::dump::names::stage_of("iter01/outputs"), Stage::Network);
+        assert_eq!(crate::dump::names::stage_of("iter12/crop"), Stage::Crop);
+        assert_eq!(crate::dump::names::stage_of("iter12/render"), Stage::Render);
+        assert_eq!(crate::dump::names::stage_of("init/TCO"), Stage::Geometry);
     }
     #[test]
     fn flags_only_the_perturbed_tensor() {

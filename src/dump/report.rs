@@ -25,7 +25,8 @@ use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
 use crate::dump::compare::{Report, Stage, TensorDiff};
-use crate::dump::{write_atomic, Dump, DumpData, DumpTensor};
+use crate::dump::{Dump, DumpData, DumpTensor};
+use crate::io::fs::write_atomic;
 use crate::io::picture::Picture;
 use crate::{Error, Result};
 

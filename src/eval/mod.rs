@@ -48,7 +48,7 @@ use crate::eval::metrics::{aggregate, image_errors, Aggregates, EvalCase, PoseEr
 use crate::base::nprandom::RandomState;
 use crate::io::picture::Picture;
 use crate::pipeline::{
-    DumpLevel, Geometry, IterationInput, Observation, OraclePredictor, Pipeline, Prediction,
+    DumpLevel, RunGeometry, IterationInput, Observation, OraclePredictor, Pipeline, Prediction,
     Predictor,
 };
 use crate::stages::render::Renderer;
@@ -67,38 +67,7 @@ pub struct PredictionEntry {
     pub bbox: BBox<f64>,
 }
 
-fn json_num(v: &Value, what: &str) -> Result<f64> {
-    crate::eval::datasets::json_number(v, what)
-}
-
-fn json_matrix(v: &Value, rows: usize, cols: usize, what: &str) -> Result<Vec<Vec<f64>>> {
-    let a = v
-        .as_array()
-        .ok_or_else(|| Error::invalid(what.to_string(), format!("expected {rows} x {cols}")))?;
-    if a.len() != rows {
-        return Err(Error::shape(
-            what.to_string(),
-            format!("{rows} x {cols}"),
-            format!("{} rows", a.len()),
-        ));
-    }
-    a.iter()
-        .enumerate()
-        .map(|(r, row)| {
-            let row = row.as_array().ok_or_else(|| {
-                Error::invalid(what.to_string(), format!("row {r} is not an array"))
-            })?;
-            if row.len() != cols {
-                return Err(Error::shape(
-                    what.to_string(),
-                    format!("{rows} x {cols}"),
-                    format!("row {r} of length {}", row.len()),
-                ));
-            }
-            row.iter().map(|x| json_num(x, what)).collect()
-        })
-        .collect()
-}
+use crate::io::json::json_matrix;
 
 /// Parse a predictions file's text (`file` names it in errors). Errors:
 /// malformed JSON, a missing or mistyped key, a non-finite number, a
@@ -507,10 +476,9 @@ impl<T: Real> NoisyPredictor<T> {
     pub fn new(oracle: OraclePredictor<T>, sigma: f64, seed: u64, index: usize) -> Self {
         // Mix seed and index into a 32-bit RandomState seed (SplitMix64
         // finaliser), so images are independent of the processing order.
-        let mut z = seed ^ (index as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15);
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^= z >> 31;
+        let z = crate::base::rng::mix64(
+            seed ^ (index as u64).wrapping_mul(crate::base::rng::GOLDEN_GAMMA),
+        );
         NoisyPredictor {
             oracle,
             sigma,
@@ -527,7 +495,7 @@ impl<T: Real> NoisyPredictor<T> {
 }
 
 impl<T: Real> Predictor<T> for NoisyPredictor<T> {
-    fn predict(&mut self, geo: &Geometry<T>, input: &IterationInput<T>) -> Result<Prediction<T>> {
+    fn predict(&mut self, geo: &RunGeometry<T>, input: &IterationInput<T>) -> Result<Prediction<T>> {
         let mut p = self.oracle.predict(geo, input)?;
         for o in p.outputs.iter_mut() {
             *o += T::from_f64(self.sigma * self.normal());

@@ -7,12 +7,9 @@
 //! `num_batches_tracked` (int64 in PyTorch) is stored as f32.
 
 use crate::{Error, Result, Tensor};
-use safetensors::{Dtype, SafeTensors};
+use crate::io::safetensors::{Data, NamedTensor};
 use std::collections::BTreeMap;
 use std::path::Path;
-
-/// Largest file this module reads into memory (4 GiB).
-pub const MAX_FILE_BYTES: u64 = 1 << 32;
 
 /// A tensor read from a file, in its stored element type.
 #[derive(Debug, Clone, PartialEq)]
@@ -36,43 +33,6 @@ impl AnyTensor {
     }
 }
 
-/// Read a whole file, refusing files over [`MAX_FILE_BYTES`].
-pub fn read_file_bounded(path: &Path) -> Result<Vec<u8>> {
-    read_file_bounded_by(path, crate::base::limits::Limits::global().max_file_bytes)
-}
-
-/// Read a whole file, refusing files over `limit` bytes (checked from the
-/// file's metadata before reading; a file that grows while being read is
-/// cut at `limit + 1` bytes and refused).
-pub fn read_file_bounded_by(path: &Path, limit: u64) -> Result<Vec<u8>> {
-    use std::io::Read;
-    let meta = std::fs::metadata(path).map_err(|e| Error::io(path, e))?;
-    let too_big = |got: u64| Error::Limit {
-        what: format!("file size of {}", path.display()),
-        limit,
-        got,
-    };
-    if meta.len() > limit {
-        return Err(too_big(meta.len()));
-    }
-    let f = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
-    let mut buf = Vec::with_capacity(meta.len() as usize);
-    f.take(limit.saturating_add(1))
-        .read_to_end(&mut buf)
-        .map_err(|e| Error::io(path, e))?;
-    if buf.len() as u64 > limit {
-        return Err(too_big(buf.len() as u64));
-    }
-    Ok(buf)
-}
-
-fn le_vec<T: Copy, const N: usize>(bytes: &[u8], f: impl Fn([u8; N]) -> T) -> Vec<T> {
-    bytes
-        .chunks_exact(N)
-        .map(|c| f(c.try_into().expect("chunk size")))
-        .collect()
-}
-
 /// Parse safetensors bytes (`origin` names the source in errors). Accepts
 /// F32, F64 and I64 tensors; other dtypes are a format error naming the
 /// tensor. Returns the tensors sorted by name.
@@ -87,34 +47,17 @@ pub fn parse_safetensors_limited(
     origin: &str,
     limits: &crate::base::limits::Limits,
 ) -> Result<Vec<(String, AnyTensor)>> {
-    let st = SafeTensors::deserialize(bytes)
-        .map_err(|e| Error::format(origin, format!("invalid safetensors: {e}")))?;
-    let mut out = Vec::new();
-    let mut names: Vec<String> = st.names().into_iter().map(|s| s.to_string()).collect();
-    names.sort();
-    for name in names {
-        let v = st
-            .tensor(&name)
-            .map_err(|e| Error::format(origin, format!("tensor {name}: {e}")))?;
-        let shape = v.shape().to_vec();
-        let numel = shape
-            .iter()
-            .try_fold(1u64, |a, &d| a.checked_mul(d as u64))
-            .unwrap_or(u64::MAX);
-        crate::base::limits::Limits::check(
-            format!("{origin}: elements of tensor {name}"),
-            limits.max_tensor_elements,
-            numel,
-        )?;
-        let d = v.data();
-        let t = match v.dtype() {
-            Dtype::F32 => AnyTensor::F32(Tensor::from_vec(&shape, le_vec(d, f32::from_le_bytes))?),
-            Dtype::F64 => AnyTensor::F64(Tensor::from_vec(&shape, le_vec(d, f64::from_le_bytes))?),
-            Dtype::I64 => AnyTensor::I64(Tensor::from_vec(&shape, le_vec(d, i64::from_le_bytes))?),
+    let parsed = crate::io::safetensors::parse(bytes, origin, limits)?;
+    let mut out = Vec::with_capacity(parsed.tensors.len());
+    for NamedTensor { name, shape, data } in parsed.tensors {
+        let t = match data {
+            Data::F32(v) => AnyTensor::F32(Tensor::from_vec(&shape, v)?),
+            Data::F64(v) => AnyTensor::F64(Tensor::from_vec(&shape, v)?),
+            Data::I64(v) => AnyTensor::I64(Tensor::from_vec(&shape, v)?),
             other => {
                 return Err(Error::format(
                     origin,
-                    format!("tensor {name}: unsupported dtype {other:?}"),
+                    format!("tensor {name}: unsupported dtype {} (F32, F64, I64)", other.dtype_name()),
                 ))
             }
         };
@@ -125,47 +68,32 @@ pub fn parse_safetensors_limited(
 
 /// Read a safetensors file (see [`parse_safetensors`]).
 pub fn read_safetensors(path: &Path) -> Result<Vec<(String, AnyTensor)>> {
-    let bytes = read_file_bounded(path)?;
+    let bytes = crate::io::fs::read_file_bounded(path)?;
     parse_safetensors(&bytes, &path.display().to_string())
 }
 
 /// Serialize named tensors to safetensors bytes.
 pub fn safetensors_bytes(tensors: &[(String, AnyTensor)]) -> Result<Vec<u8>> {
-    let mut raw: Vec<(String, Dtype, Vec<usize>, Vec<u8>)> = Vec::new();
-    for (name, t) in tensors {
-        let (dt, bytes): (Dtype, Vec<u8>) = match t {
-            AnyTensor::F32(t) => (
-                Dtype::F32,
-                t.data().iter().flat_map(|v| v.to_le_bytes()).collect(),
-            ),
-            AnyTensor::F64(t) => (
-                Dtype::F64,
-                t.data().iter().flat_map(|v| v.to_le_bytes()).collect(),
-            ),
-            AnyTensor::I64(t) => (
-                Dtype::I64,
-                t.data().iter().flat_map(|v| v.to_le_bytes()).collect(),
-            ),
-        };
-        raw.push((name.clone(), dt, t.shape().to_vec(), bytes));
-    }
-    let views = raw
+    let named: Vec<NamedTensor> = tensors
         .iter()
-        .map(|(n, dt, s, b)| {
-            safetensors::tensor::TensorView::new(*dt, s.clone(), b)
-                .map(|v| (n.clone(), v))
-                .map_err(|e| Error::invalid("safetensors tensor", format!("{n}: {e}")))
+        .map(|(name, t)| NamedTensor {
+            name: name.clone(),
+            shape: t.shape().to_vec(),
+            data: match t {
+                AnyTensor::F32(t) => Data::F32(t.data().to_vec()),
+                AnyTensor::F64(t) => Data::F64(t.data().to_vec()),
+                AnyTensor::I64(t) => Data::I64(t.data().to_vec()),
+            },
         })
-        .collect::<Result<Vec<_>>>()?;
-    safetensors::serialize(views, None)
-        .map_err(|e| Error::invalid("safetensors serialization", e.to_string()))
+        .collect();
+    crate::io::safetensors::serialize(&named, None)
 }
 
 /// Write named tensors to a safetensors file.
 pub fn write_safetensors(path: &Path, tensors: &[(String, AnyTensor)]) -> Result<()> {
     let bytes = safetensors_bytes(tensors)?;
     // Atomic (temporary file + rename): never a partial output.
-    crate::dump::write_atomic(path, &bytes)
+    crate::io::fs::write_atomic(path, &bytes)
 }
 
 /// Named f32 tensors of a checkpoint, sorted by name.
@@ -259,7 +187,7 @@ impl StateDict {
     /// checkpoint (its `state_dict` entry, or the top-level dict if it holds
     /// tensors), anything else as safetensors.
     pub fn load(path: &Path) -> Result<StateDict> {
-        let bytes = read_file_bounded(path)?;
+        let bytes = crate::io::fs::read_file_bounded(path)?;
         Self::from_bytes(&bytes, &path.display().to_string())
     }
 

@@ -12,7 +12,7 @@ use std::sync::Arc;
 
 use crate::base::limits::Limits;
 use crate::stages::render::Renderer;
-use crate::io::checkpoint::read_file_bounded_by;
+use crate::io::fs::read_file_bounded_by;
 use crate::{Error, Result};
 
 /// A decoded RGB texture (no sRGB conversion: texels are used as `u8 / 255`).

@@ -2,6 +2,9 @@
 //! safetensors, pictures, OBJ/MTL meshes, checkpoints. Depends on `base` only.
 
 pub mod checkpoint;
+pub mod fs;
+pub mod json;
 pub mod mesh;
 pub mod picture;
 pub mod pth;
+pub mod safetensors;

@@ -9,9 +9,6 @@ use tiny_skia::{IntSize, Pixmap};
 use crate::base::limits::Limits;
 use crate::{Error, Real, Result, Tensor};
 
-/// Largest picture accepted from a file (pixels), checked before decoding.
-pub const MAX_PIXELS: u64 = 1 << 26;
-
 /// An RGB u8 picture, row-major, 3 bytes per pixel.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Picture {
@@ -59,18 +56,51 @@ impl Picture {
 
     /// Encode as PNG and write atomically.
     pub fn save_png(&self, path: &Path) -> Result<()> {
-        let mut bytes = Vec::new();
-        let enc = image::codecs::png::PngEncoder::new(&mut bytes);
-        image::ImageEncoder::write_image(
-            enc,
-            &self.rgb,
-            self.width as u32,
-            self.height as u32,
-            image::ExtendedColorType::Rgb8,
-        )
-        .map_err(|e| Error::format(path.display().to_string(), e.to_string()))?;
-        crate::dump::write_atomic(path, &bytes)
+        write_png(path, self.width, self.height, image::ExtendedColorType::Rgb8, &self.rgb)
     }
+}
+
+/// Encode 8-bit pixels (`color` gives the channels) as PNG and write the
+/// file atomically: the one PNG encoder of the crate.
+pub fn write_png(
+    path: &Path,
+    width: usize,
+    height: usize,
+    color: image::ExtendedColorType,
+    data: &[u8],
+) -> Result<()> {
+    let bytes = png_bytes(width, height, color, data)
+        .map_err(|e| Error::format(path.display().to_string(), e.to_string()))?;
+    crate::io::fs::write_atomic(path, &bytes)
+}
+
+/// Encode 8-bit pixels as PNG bytes (deterministic: the same pixels give
+/// the same bytes).
+pub fn png_bytes(
+    width: usize,
+    height: usize,
+    color: image::ExtendedColorType,
+    data: &[u8],
+) -> Result<Vec<u8>> {
+    let mut bytes = Vec::new();
+    let enc = image::codecs::png::PngEncoder::new(&mut bytes);
+    image::ImageEncoder::write_image(enc, data, width as u32, height as u32, color)
+        .map_err(|e| Error::format("PNG encoder", e.to_string()))?;
+    Ok(bytes)
+}
+
+/// Interleaved `H x W x C` u8 pixels to a `C x H x W` tensor of `u8 / 255`
+/// (the one HWC -> CHW conversion of the crate; SPEC 2).
+pub fn hwc_u8_to_chw<T: Real>(hwc: &[u8], height: usize, width: usize, channels: usize) -> Tensor<T> {
+    let plane = width * height;
+    let mut data = vec![T::zero(); channels * plane];
+    let s = T::from_f64(255.0);
+    for (i, px) in hwc.chunks_exact(channels).enumerate() {
+        for c in 0..channels {
+            data[c * plane + i] = T::from_f64(px[c] as f64) / s;
+        }
+    }
+    Tensor::from_vec(&[channels, height, width], data).expect("shape matches by construction")
 }
 
 impl Picture {
@@ -79,7 +109,7 @@ impl Picture {
     /// (see [`Picture::from_bytes_limited`]).
     pub fn load(path: &Path) -> Result<Self> {
         let l = Limits::global();
-        let bytes = crate::io::checkpoint::read_file_bounded_by(path, l.max_file_bytes)?;
+        let bytes = crate::io::fs::read_file_bounded_by(path, l.max_file_bytes)?;
         Self::from_bytes_limited(&bytes, &path.display().to_string(), l.max_image_pixels, l)
     }
 
@@ -135,15 +165,19 @@ impl Picture {
 
     /// `3 x H x W` tensor of `u8 / 255`.
     pub fn to_tensor<T: Real>(&self) -> Tensor<T> {
-        let plane = self.width * self.height;
-        let mut data = vec![T::zero(); 3 * plane];
-        let s = T::from_f64(255.0);
-        for (i, px) in self.rgb.chunks_exact(3).enumerate() {
-            for c in 0..3 {
-                data[c * plane + i] = T::from_f64(px[c] as f64) / s;
-            }
+        hwc_u8_to_chw(&self.rgb, self.height, self.width, 3)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    /// The renderer used to divide in f64 and round; the picture path
+    /// divides in the working precision. They agree on every u8 value, so
+    /// one conversion serves both.
+    #[test]
+    fn u8_over_255_same_in_f32_either_way() {
+        for x in 0u8..=255 {
+            assert_eq!((x as f32) / 255.0f32, ((x as f64) / 255.0) as f32, "{x}");
         }
-        Tensor::from_vec(&[3, self.height, self.width], data)
-            .expect("shape matches by construction")
     }
 }

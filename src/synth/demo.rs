@@ -315,6 +315,6 @@ pub fn run_demo(out_dir: &Path) -> Result<(Value, bool)> {
     });
     let text = serde_json::to_string_pretty(&summary)
         .map_err(|e| Error::format("summary", e.to_string()))?;
-    crate::dump::write_atomic(&out_dir.join("summary.json"), text.as_bytes())?;
+    crate::io::fs::write_atomic(&out_dir.join("summary.json"), text.as_bytes())?;
     Ok((summary, ok))
 }

@@ -36,53 +36,8 @@
 use crate::base::geometry::{mat_mul, mat_t_vec, transpose, Mat3};
 use crate::{BBox, Error, Intrinsics, Pose, Result};
 
-/// SplitMix64 generator (see the module documentation).
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub struct Rng {
-    state: u64,
-}
-
-impl Rng {
-    /// Generator seeded with `seed`.
-    pub fn new(seed: u64) -> Self {
-        Rng { state: seed }
-    }
-
-    /// Next 64 random bits.
-    pub fn next_u64(&mut self) -> u64 {
-        self.state = self.state.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.state;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
-    }
-
-    /// Uniform in `[0, 1)` (53 random bits).
-    pub fn uniform(&mut self) -> f64 {
-        (self.next_u64() >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
-    }
-
-    /// Uniform in `[a, b)`: `a + (b - a) u`.
-    pub fn uniform_range(&mut self, a: f64, b: f64) -> f64 {
-        a + (b - a) * self.uniform()
-    }
-
-    /// Standard normal (Box-Muller, cosine branch).
-    pub fn normal(&mut self) -> f64 {
-        let u1 = 1.0 - self.uniform(); // (0, 1]
-        let u2 = self.uniform();
-        libm::sqrt(-2.0 * libm::log(u1)) * libm::cos(2.0 * std::f64::consts::PI * u2)
-    }
-
-    /// Integer uniform in `[lo, hi)`; `lo` when `hi <= lo`.
-    pub fn int_range(&mut self, lo: i64, hi: i64) -> i64 {
-        if hi <= lo {
-            return lo;
-        }
-        let n = (hi - lo) as u64;
-        lo + ((self.next_u64() as u128 * n as u128) >> 64) as i64
-    }
-}
+/// The SplitMix64 generator of the samplers (see the module documentation).
+pub use crate::base::rng::SplitMix64 as Rng;
 
 /// transforms3d `euler2mat(ai, aj, ak, 'sxyz')` = `Rz(ak) Ry(aj) Rx(ai)`.
 pub fn euler_sxyz(ai: f64, aj: f64, ak: f64) -> Mat3<f64> {

@@ -218,7 +218,7 @@ pub fn write_pix3d_indexed(
     let p = out.join("pix3d.json");
     let text = serde_json::to_string_pretty(&Value::Array(entries))
         .map_err(|e| Error::format(p.display().to_string(), e.to_string()))?;
-    crate::dump::write_atomic(&p, text.as_bytes())?;
+    crate::io::fs::write_atomic(&p, text.as_bytes())?;
     Ok(p)
 }
 

@@ -14,9 +14,9 @@
 pub mod cars;
 pub mod pix3d;
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
-use serde_json::Value;
+
 
 use crate::{BBox, Error, Intrinsics, Pose, Result};
 
@@ -82,119 +82,8 @@ impl Dataset {
     }
 }
 
-/// Where a JSON value came from, for error messages.
-pub(crate) struct Ctx<'a> {
-    /// File name.
-    pub file: &'a str,
-    /// Entry index in the file (0-based).
-    pub index: usize,
-    /// Entry id when known.
-    pub id: Option<&'a str>,
-}
-
-impl Ctx<'_> {
-    pub(crate) fn at(&self, key: &str) -> String {
-        match self.id {
-            Some(id) => format!("{} entry {} ({id}) key '{key}'", self.file, self.index),
-            None => format!("{} entry {} key '{key}'", self.file, self.index),
-        }
-    }
-
-    pub(crate) fn get<'v>(&self, v: &'v Value, key: &str) -> Result<&'v Value> {
-        v.get(key)
-            .ok_or_else(|| Error::Missing { what: self.at(key) })
-    }
-
-    pub(crate) fn str<'v>(&self, v: &'v Value, key: &str) -> Result<&'v str> {
-        self.get(v, key)?
-            .as_str()
-            .ok_or_else(|| Error::invalid(self.at(key), "expected a string"))
-    }
-
-    pub(crate) fn bool(&self, v: &Value, key: &str) -> Result<bool> {
-        self.get(v, key)?
-            .as_bool()
-            .ok_or_else(|| Error::invalid(self.at(key), "expected true or false"))
-    }
-
-    fn num_of(&self, v: &Value, what: &str) -> Result<f64> {
-        json_number(v, what)
-    }
-
-    pub(crate) fn num(&self, v: &Value, key: &str) -> Result<f64> {
-        self.num_of(self.get(v, key)?, &self.at(key))
-    }
-
-    /// A flat array of exactly `n` finite numbers.
-    pub(crate) fn nums(&self, v: &Value, key: &str, n: usize) -> Result<Vec<f64>> {
-        let a = self
-            .get(v, key)?
-            .as_array()
-            .ok_or_else(|| Error::invalid(self.at(key), "expected an array"))?;
-        if a.len() != n {
-            return Err(Error::shape(
-                self.at(key),
-                n.to_string(),
-                a.len().to_string(),
-            ));
-        }
-        a.iter().map(|x| self.num_of(x, &self.at(key))).collect()
-    }
-
-    /// A 3 x 3 array of finite numbers (row-major).
-    pub(crate) fn mat3(&self, v: &Value, key: &str) -> Result<[[f64; 3]; 3]> {
-        let a = self
-            .get(v, key)?
-            .as_array()
-            .ok_or_else(|| Error::invalid(self.at(key), "expected a 3 x 3 array"))?;
-        if a.len() != 3 {
-            return Err(Error::shape(
-                self.at(key),
-                "3 x 3",
-                format!("{} rows", a.len()),
-            ));
-        }
-        let mut m = [[0.0; 3]; 3];
-        for (r, row) in a.iter().enumerate() {
-            let row = row
-                .as_array()
-                .ok_or_else(|| Error::invalid(self.at(key), "expected a 3 x 3 array"))?;
-            if row.len() != 3 {
-                return Err(Error::shape(
-                    self.at(key),
-                    "3 x 3",
-                    format!("row {r} of length {}", row.len()),
-                ));
-            }
-            for c in 0..3 {
-                m[r][c] = self.num_of(&row[c], &self.at(key))?;
-            }
-        }
-        Ok(m)
-    }
-
-    /// A positive integer (JSON integer, or a float with integral value).
-    pub(crate) fn dim(&self, x: &Value, key: &str) -> Result<usize> {
-        let f = self.num_of(x, &self.at(key))?;
-        if f < 1.0 || f.fract() != 0.0 || f > (1u64 << 31) as f64 {
-            return Err(Error::invalid(
-                self.at(key),
-                format!("{f} is not a positive integer size"),
-            ));
-        }
-        Ok(f as usize)
-    }
-}
-
-/// Read a whole text file with a typed error.
-pub(crate) fn read_text(path: &Path) -> Result<String> {
-    let bytes = crate::io::checkpoint::read_file_bounded_by(
-        path,
-        crate::base::limits::Limits::global().max_file_bytes,
-    )?;
-    String::from_utf8(bytes)
-        .map_err(|_| Error::format(path.display().to_string(), "not UTF-8 text"))
-}
+pub(crate) use crate::io::fs::read_text;
+pub(crate) use crate::io::json::Ctx;
 
 /// `Rz(pi) M` with the exact `Rz(pi) = diag(-1, -1, 1)` (the released code
 /// uses SciPy's, whose off-diagonal entries are `±1.2e-16`: a difference of
@@ -212,23 +101,3 @@ pub(crate) fn rz_pi_vec(v: &[f64; 3]) -> [f64; 3] {
     [-v[0], -v[1], v[2]]
 }
 
-/// A finite JSON number; `"NaN"`/`"inf"` strings (serde_json cannot hold
-/// NaN or infinity) are reported as non-finite so the message says what is
-/// wrong. `what` names the entry and key.
-pub(crate) fn json_number(v: &Value, what: &str) -> Result<f64> {
-    match v {
-        Value::Number(n) => n
-            .as_f64()
-            .filter(|x| x.is_finite())
-            .ok_or_else(|| Error::non_finite(what.to_string())),
-        Value::String(s)
-            if matches!(
-                s.to_ascii_lowercase().as_str(),
-                "nan" | "inf" | "-inf" | "infinity" | "-infinity"
-            ) =>
-        {
-            Err(Error::non_finite(what.to_string()))
-        }
-        _ => Err(Error::invalid(what.to_string(), "expected a number")),
-    }
-}

@@ -72,10 +72,10 @@ pub fn load_mask_labels(path: &Path) -> Result<(Vec<u8>, usize, usize)> {
         .into_dimensions()
         .map_err(|e| Error::format(&name, format!("not a readable mask image: {e}")))?;
     let px = w as u64 * h as u64;
-    if px > crate::io::picture::MAX_PIXELS {
+    if px > crate::base::limits::Limits::global().max_image_pixels {
         return Err(Error::Limit {
             what: format!("{name}: mask pixels"),
-            limit: crate::io::picture::MAX_PIXELS,
+            limit: crate::base::limits::Limits::global().max_image_pixels,
             got: px,
         });
     }

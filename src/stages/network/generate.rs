@@ -26,23 +26,7 @@ use crate::io::checkpoint::StateDict;
 use super::{expected_tensors, ResNetConfig};
 use crate::Tensor;
 
-/// One step of the splitmix64 mixer (wrapping arithmetic).
-pub fn splitmix64(x: u64) -> u64 {
-    let mut z = x.wrapping_add(0x9E37_79B9_7F4A_7C15);
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
-}
-
-/// 64-bit FNV-1a hash of `bytes`.
-pub fn fnv1a64(bytes: &[u8]) -> u64 {
-    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-    for &b in bytes {
-        h ^= b as u64;
-        h = h.wrapping_mul(0x0000_0100_0000_01b3);
-    }
-    h
-}
+pub use crate::base::rng::{fnv1a64, splitmix64};
 
 /// The `n` values of the stream named `name`, uniform in `[lo, hi)` (f32,
 /// see the module doc for the exact definition).

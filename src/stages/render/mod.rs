@@ -201,14 +201,19 @@ pub struct RenderOutput {
 impl RenderOutput {
     /// The colour as a `3 x H x W` tensor of `u8 / 255` (the network input).
     pub fn rgb_chw<T: Real>(&self) -> Tensor<T> {
-        let (h, w) = (self.height, self.width);
-        let mut data = vec![T::zero(); 3 * h * w];
-        for ch in 0..3 {
-            for p in 0..h * w {
-                data[ch * h * w + p] = T::from_f64(self.rgb[3 * p + ch] as f64 / 255.0);
+        crate::io::picture::hwc_u8_to_chw(&self.rgb, self.height, self.width, 3)
+    }
+
+    /// The colour as `3 x H x W` u8 planes (the dump's `render` layout).
+    pub fn rgb_planes(&self) -> Vec<u8> {
+        let plane = self.width * self.height;
+        let mut chw = vec![0u8; 3 * plane];
+        for (i, px) in self.rgb.chunks_exact(3).enumerate() {
+            for c in 0..3 {
+                chw[c * plane + i] = px[c];
             }
         }
-        Tensor::from_vec(&[3, h, w], data).expect("shape matches by construction")
+        chw
     }
 
     /// Number of pixels covered by the mesh.
@@ -216,35 +221,29 @@ impl RenderOutput {
         self.mask.iter().filter(|&&m| m).count()
     }
 
-    /// Write the colour as an 8-bit RGB PNG, atomically (a temporary file in
-    /// the same directory, then a rename).
+    /// The colour as 8-bit RGB PNG bytes.
+    pub fn png_bytes(&self) -> Result<Vec<u8>> {
+        png_bytes(self.width, self.height, image::ExtendedColorType::Rgb8, &self.rgb)
+    }
+
+    /// The mask as 8-bit grey PNG bytes (255 = hit).
+    pub fn mask_png_bytes(&self) -> Result<Vec<u8>> {
+        let m: Vec<u8> = self.mask.iter().map(|&b| if b { 255 } else { 0 }).collect();
+        png_bytes(self.width, self.height, image::ExtendedColorType::L8, &m)
+    }
+
+    /// Write the colour as an 8-bit RGB PNG, atomically.
     pub fn save_png(&self, path: &Path) -> Result<()> {
-        write_png(
-            path,
-            self.width,
-            self.height,
-            image::ColorType::Rgb8,
-            &self.rgb,
-        )
+        crate::io::fs::write_atomic(path, &self.png_bytes()?)
     }
 
     /// Write the mask as an 8-bit grey PNG (255 = hit), atomically.
     pub fn save_mask_png(&self, path: &Path) -> Result<()> {
-        let m: Vec<u8> = self.mask.iter().map(|&b| if b { 255 } else { 0 }).collect();
-        write_png(path, self.width, self.height, image::ColorType::L8, &m)
+        crate::io::fs::write_atomic(path, &self.mask_png_bytes()?)
     }
 }
 
-/// Atomic file writes (temporary sibling + rename), shared with the dumps.
-pub use crate::dump::write_atomic;
-
-fn write_png(path: &Path, w: usize, h: usize, color: image::ColorType, data: &[u8]) -> Result<()> {
-    let mut buf = Vec::new();
-    let enc = image::codecs::png::PngEncoder::new(&mut buf);
-    image::ImageEncoder::write_image(enc, data, w as u32, h as u32, color.into())
-        .map_err(|e| Error::format(path.display().to_string(), format!("PNG encoding: {e}")))?;
-    write_atomic(path, &buf)
-}
+use crate::io::picture::png_bytes;
 
 /// A BVH node with `f64` bounds refit from the exact vertex coordinates.
 #[derive(Debug, Clone, Copy)]

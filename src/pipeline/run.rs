@@ -1,0 +1,370 @@
+//! The loop itself (docs/spec.md 4): `theta^0`, then per iteration crop,
+//! render, predict, update, with every intermediate written to the dump.
+
+use std::sync::Arc;
+
+use serde_json::Value;
+
+use crate::base::config::{Config, FocalPropagation};
+use crate::base::geometry::{project_points_robust, Vec3};
+use crate::dump::names::{iter_name, DumpLevel, IterTensor, Name};
+use crate::dump::{Dump, IntoDumpData};
+use crate::stages::crop::{crop_for_iteration, roi_align, CropBox};
+use crate::stages::init::initial_theta;
+use crate::stages::render::{RenderParams, Renderer};
+use crate::stages::update::{update_focal, update_pose, NetOutput};
+use crate::{BBox, Error, Intrinsics, Pose, Real, Result, Tensor};
+
+use super::predictors::{IterationInput, Predictor};
+use super::results::{IterationRecord, RunResult};
+
+/// roi_align sampling ratio of the released code (SPEC 4.3).
+pub const SAMPLING_RATIO: usize = 4;
+
+/// Which network an iteration uses.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum StageKind {
+    Coarse,
+    Refiner,
+}
+
+/// The observation: a full image, a detection box and the given intrinsics.
+#[derive(Debug, Clone)]
+pub struct Observation<T> {
+    /// `3 x H x W`, RGB in [0, 1] (u8 / 255).
+    pub image: Tensor<T>,
+    /// Detection box in full-image pixels.
+    pub bbox: BBox<T>,
+    /// The given K: its principal point is used by the release profile.
+    pub k: Intrinsics<T>,
+}
+
+impl<T: Real> Observation<T> {
+    /// Full-image size `(H, W)`.
+    pub fn size(&self) -> (usize, usize) {
+        let s = self.image.shape();
+        (s[1], s[2])
+    }
+}
+
+/// The fixed geometry of a run: configuration, crop points, image size.
+pub struct RunGeometry<T> {
+    pub config: Config,
+    /// Points used for crop boxes (release: the 2000-point subset).
+    pub crop_points: Vec<Vec3<T>>,
+    /// Full-image size `(H, W)`.
+    pub image_size: (usize, usize),
+}
+
+impl<T: Real> RunGeometry<T> {
+    /// DeepIM crop box and crop intrinsics for `(k, pose)` (SPEC 4.2-4.3).
+    pub fn crop(&self, k: &Intrinsics<T>, pose: &Pose<T>) -> Result<(CropBox<T>, Intrinsics<T>)> {
+        crop_for_iteration(&self.config, k, pose, &self.crop_points, self.image_size)
+    }
+}
+
+/// The CPU features that select faer's SIMD kernels (and so the float32
+/// network's summation order): dumps from machines with the same string are
+/// expected to be bitwise identical.
+pub fn cpu_features() -> String {
+    #[allow(unused_mut)]
+    let mut s = String::from(std::env::consts::ARCH);
+    #[cfg(target_arch = "x86_64")]
+    {
+        for (name, on) in [
+            ("avx512f", std::arch::is_x86_feature_detected!("avx512f")),
+            ("avx2", std::arch::is_x86_feature_detected!("avx2")),
+            ("fma", std::arch::is_x86_feature_detected!("fma")),
+        ] {
+            if on {
+                s.push(' ');
+                s.push_str(name);
+            }
+        }
+    }
+    s
+}
+
+fn push_pose<T: Real + IntoDumpData>(d: &mut Dump, name: Name, p: &Pose<T>) {
+    let m = p.to_matrix4();
+    d.push(&name.to_string(), &[4, 4], m.iter().flatten().copied().collect());
+}
+
+fn push_k<T: Real + IntoDumpData>(d: &mut Dump, name: Name, k: &Intrinsics<T>) {
+    let m = k.to_matrix();
+    d.push(&name.to_string(), &[3, 3], m.iter().flatten().copied().collect());
+}
+
+fn push_box<T: Real + IntoDumpData>(d: &mut Dump, name: Name, b: &BBox<T>) {
+    d.push(&name.to_string(), &[4], b.to_array().to_vec());
+}
+
+/// The crop stage of one iteration (docs/spec.md 4.2-4.3): projected
+/// points, boxes, `K_crop` and the roi_align crop.
+struct CropStage<T> {
+    points_uv: Vec<[T; 2]>,
+    crop_box: CropBox<T>,
+    k_crop: Intrinsics<T>,
+    crop: Tensor<T>,
+}
+
+/// A configured render-and-compare run over one mesh.
+pub struct Pipeline<T> {
+    pub geometry: RunGeometry<T>,
+    /// Points used by the initialisation (release: all mesh points).
+    pub init_points: Vec<Vec3<T>>,
+    pub renderer: Arc<Renderer>,
+    pub dump_level: DumpLevel,
+}
+
+impl<T: Real + IntoDumpData> Pipeline<T> {
+    /// A pipeline for `config` rendering with `renderer`; the points are the
+    /// mesh vertices (SPEC 2): all of them for the paper profile's crop, and
+    /// the release subset (`RandomState(0).choice(N, 2000)`) for the release
+    /// profile's crop. Meshes with fewer than 2000 vertices use all of them
+    /// (the released code asserts there).
+    pub fn new(
+        config: Config,
+        renderer: Arc<Renderer>,
+        image_size: (usize, usize),
+    ) -> Result<Self> {
+        let verts: Vec<Vec3<T>> = renderer
+            .mesh()
+            .vertices()
+            .iter()
+            .map(|v| v.map(T::from_f64))
+            .collect();
+        if verts.is_empty() {
+            return Err(Error::invalid("mesh", "has no vertices"));
+        }
+        let crop_points = match config.profile {
+            crate::Profile::Paper => verts.clone(),
+            crate::Profile::Release => {
+                let n = verts.len();
+                crate::base::nprandom::release_point_subset(&verts, n, n.min(2000))?
+            }
+        };
+        Ok(Pipeline {
+            geometry: RunGeometry {
+                config,
+                crop_points,
+                image_size,
+            },
+            init_points: verts,
+            renderer,
+            dump_level: DumpLevel::Images,
+        })
+    }
+
+    /// The run's metadata recorded in the dump.
+    fn meta(&self, d: &mut Dump) {
+        let cfg = &self.geometry.config;
+        d.meta.insert(
+            "profile".into(),
+            serde_json::to_value(cfg.profile).unwrap_or(Value::Null),
+        );
+        d.meta.insert(
+            "config".into(),
+            serde_json::to_value(cfg).unwrap_or(Value::Null),
+        );
+        d.meta
+            .insert("dtype".into(), Value::String(T::DTYPE.into()));
+        d.meta.insert("cpu".into(), Value::String(cpu_features()));
+    }
+
+    /// Run from `theta^0` (SPEC 4.1) for the configured iterations.
+    pub fn run(
+        &self,
+        obs: &Observation<T>,
+        predictor: &mut dyn Predictor<T>,
+    ) -> Result<RunResult<T>> {
+        let (h, w) = obs.size();
+        if (h, w) != self.geometry.image_size || obs.image.shape()[0] != 3 {
+            return Err(Error::shape(
+                "observed image",
+                format!(
+                    "3 x {} x {}",
+                    self.geometry.image_size.0, self.geometry.image_size.1
+                ),
+                format!("{:?}", obs.image.shape()),
+            ));
+        }
+        obs.image.ensure_finite("observed image")?;
+        let cfg = &self.geometry.config;
+        let (pose0, k0) = initial_theta(cfg, &obs.bbox, &obs.k, (h, w), &self.init_points)?;
+        self.run_from(obs, pose0, k0, predictor)
+    }
+
+    /// Run from a given `theta^0`.
+    pub fn run_from(
+        &self,
+        obs: &Observation<T>,
+        pose0: Pose<T>,
+        k0: Intrinsics<T>,
+        predictor: &mut dyn Predictor<T>,
+    ) -> Result<RunResult<T>> {
+        let cfg = &self.geometry.config;
+        let mut d = Dump::new();
+        self.meta(&mut d);
+        push_pose(&mut d, Name::InitTco, &pose0);
+        push_k(&mut d, Name::InitK, &k0);
+        let mut pose = pose0;
+        let mut k = k0;
+        let mut k_coarse: Option<Intrinsics<T>> = None;
+        let mut records = Vec::new();
+        for it in 0..cfg.n_coarse + cfg.n_refiner {
+            let stage = if it < cfg.n_coarse {
+                StageKind::Coarse
+            } else {
+                StageKind::Refiner
+            };
+            // Release: the refiner crops and renders with the coarse K.
+            let k_in = match (cfg.focal_propagation, stage, k_coarse) {
+                (FocalPropagation::CoarseOnly, StageKind::Refiner, Some(kc)) => kc,
+                _ => k,
+            };
+            let rec = self.iteration(obs, it + 1, stage, pose, k_in, predictor, &mut d)?;
+            if stage == StageKind::Coarse {
+                k_coarse = Some(rec.k_out);
+            }
+            pose = rec.pose_out;
+            k = rec.k_out;
+            records.push(rec);
+        }
+        push_pose(&mut d, Name::FinalTco, &pose);
+        push_k(&mut d, Name::FinalK, &k);
+        Ok(RunResult {
+            init_pose: pose0,
+            init_k: k0,
+            iterations: records,
+            pose,
+            k,
+            dump: d,
+        })
+    }
+
+    /// Crop (docs/spec.md 4.2-4.3) for `(k_in, pose)`.
+    fn crop_stage(&self, obs: &Observation<T>, k_in: &Intrinsics<T>, pose: &Pose<T>) -> Result<CropStage<T>> {
+        let cfg = &self.geometry.config;
+        let points_uv = project_points_robust(k_in, pose, &self.geometry.crop_points)?;
+        let (crop_box, k_crop) = self.geometry.crop(k_in, pose)?;
+        let crop = roi_align(&obs.image, &crop_box.crop_box, cfg.net_h, cfg.net_w, SAMPLING_RATIO)?;
+        Ok(CropStage {
+            points_uv,
+            crop_box,
+            k_crop,
+            crop,
+        })
+    }
+
+    /// Render (docs/spec.md 4.4) at the crop intrinsics.
+    fn render_stage(&self, k_crop: &Intrinsics<T>, pose: &Pose<T>) -> Result<crate::stages::render::RenderOutput> {
+        let cfg = &self.geometry.config;
+        self.renderer.render(&RenderParams {
+            height: cfg.net_h,
+            width: cfg.net_w,
+            k: k_crop.cast(),
+            pose: pose.cast(),
+            offset: cfg.render_offset,
+            supersample: 1,
+        })
+    }
+
+    /// One iteration: crop, render, predict, update; its tensors go to `d`.
+    #[allow(clippy::too_many_arguments)]
+    fn iteration(
+        &self,
+        obs: &Observation<T>,
+        index: usize,
+        stage: StageKind,
+        pose: Pose<T>,
+        k_in: Intrinsics<T>,
+        predictor: &mut dyn Predictor<T>,
+        d: &mut Dump,
+    ) -> Result<IterationRecord<T>> {
+        let cfg = &self.geometry.config;
+        let (net_h, net_w) = (cfg.net_h, cfg.net_w);
+        let n = |t: IterTensor| Name::Iter(index, t);
+        push_pose(d, n(IterTensor::TcoIn), &pose);
+        push_k(d, n(IterTensor::KIn), &k_in);
+        let c = self.crop_stage(obs, &k_in, &pose)?;
+        d.push(
+            &iter_name(index, IterTensor::PointsUv),
+            &[c.points_uv.len(), 2],
+            c.points_uv.iter().flatten().copied().collect(),
+        );
+        push_box(d, n(IterTensor::BoxRender), &c.crop_box.render_box);
+        push_box(d, n(IterTensor::BoxCrop), &c.crop_box.crop_box);
+        push_k(d, n(IterTensor::KCropIn), &c.k_crop);
+        let render = self.render_stage(&c.k_crop, &pose)?;
+        let render_chw = render.rgb_chw::<T>();
+        let mut input = Vec::with_capacity(6 * net_h * net_w);
+        input.extend_from_slice(c.crop.data());
+        input.extend_from_slice(render_chw.data());
+        let net_input = Tensor::from_vec(&[1, 6, net_h, net_w], input)?;
+        if self.dump_level >= DumpLevel::Images {
+            d.push_tensor(&iter_name(index, IterTensor::Crop), &c.crop);
+            d.push(&iter_name(index, IterTensor::Render), &[3, net_h, net_w], render.rgb_planes());
+        }
+        if self.dump_level >= DumpLevel::Full {
+            d.push(
+                &iter_name(index, IterTensor::NetInput),
+                &[6, net_h, net_w],
+                net_input.data().to_vec(),
+            );
+        }
+        let taps = self.dump_level >= DumpLevel::Full;
+        let pred = predictor.predict(
+            &self.geometry,
+            &IterationInput {
+                stage,
+                index,
+                net_input: &net_input,
+                pose: &pose,
+                k_in: &k_in,
+                taps,
+            },
+        )?;
+        crate::base::error::ensure_finite(&iter_name(index, IterTensor::Outputs), &pred.outputs)?;
+        if taps {
+            for (name, t) in &pred.taps {
+                // Batch of one: the dump drops the batch dimension.
+                let shape = match t.shape() {
+                    [1, rest @ ..] => rest.to_vec(),
+                    s => s.to_vec(),
+                };
+                let layer = name.strip_prefix("layer").and_then(|l| l.parse::<u8>().ok());
+                let key = match layer {
+                    Some(l) => iter_name(index, IterTensor::Layer(l)),
+                    None => format!("iter{index:02}/net/{name}"),
+                };
+                d.push(&key, &shape, t.data().to_vec());
+            }
+        }
+        if let Some(f) = &pred.features {
+            d.push_tensor(&iter_name(index, IterTensor::Features), f);
+        }
+        d.push(&iter_name(index, IterTensor::Outputs), &[10], pred.outputs.to_vec());
+        // Update (docs/spec.md 4.5): focal first, then the pose with the
+        // crop intrinsics of the updated K.
+        let out = NetOutput::from_array(pred.outputs);
+        let k_out = update_focal(&k_in, out.vf)?;
+        push_k(d, n(IterTensor::KOut), &k_out);
+        let (cb_out, k_crop_out) = self.geometry.crop(&k_out, &pose)?;
+        push_box(d, n(IterTensor::BoxCropOut), &cb_out.crop_box);
+        push_k(d, n(IterTensor::KCropOut), &k_crop_out);
+        let pose_out = update_pose(&pose, &out, &k_crop_out)?;
+        push_pose(d, n(IterTensor::TcoOut), &pose_out);
+        Ok(IterationRecord {
+            stage,
+            pose_in: pose,
+            k_in,
+            box_crop: c.crop_box.crop_box,
+            k_crop_in: c.k_crop,
+            outputs: pred.outputs,
+            k_out,
+            k_crop_out,
+            pose_out,
+        })
+    }
+}
