@@ -14,13 +14,13 @@
 
 use std::path::Path;
 
+use crate::base::limits::Limits;
 use crate::dump::compare::{compare, Tolerances};
 use crate::dump::Dump;
-use crate::base::limits::Limits;
+use crate::io::checkpoint::parse_safetensors_limited;
 use crate::io::mesh::{LoadOptions, Mesh};
 use crate::io::picture::Picture;
 use crate::io::pth::read_torch_zip_limited;
-use crate::io::checkpoint::parse_safetensors_limited;
 use crate::stages::network::StateDict;
 use crate::{Error, Result};
 

@@ -20,7 +20,7 @@ pub mod cli;
 #[doc(hidden)]
 pub mod fuzzing;
 
-pub use base::config::{Config, Dataset, Profile};
+pub use base::config::{Config, DatasetKind, Profile};
 pub use base::error::{Error, Result};
 pub use base::geometry::{BBox, Intrinsics, Pose};
 pub use base::real::Real;

@@ -7,7 +7,7 @@ use serde::{Deserialize, Serialize};
 /// network input size and the number of refiner iterations, SPEC 1).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
-pub enum Dataset {
+pub enum DatasetKind {
     /// Pix3D: 640x640 full images, K = 15 refiner iterations.
     Pix3d,
     /// CompCars / Stanford Cars: W300 x H200 full images, K = 55 iterations.
@@ -101,7 +101,7 @@ pub struct Config {
     /// The preset this configuration started from (informational).
     pub profile: Profile,
     /// The dataset family.
-    pub dataset: Dataset,
+    pub dataset: DatasetKind,
     /// Network input height `H_net`.
     pub net_h: usize,
     /// Network input width `W_net`.
@@ -131,7 +131,7 @@ pub struct Config {
 
 impl Config {
     /// The preset for `profile` on `dataset` (SPEC 1).
-    pub fn new(profile: Profile, dataset: Dataset) -> Self {
+    pub fn new(profile: Profile, dataset: DatasetKind) -> Self {
         match profile {
             Profile::Paper => Self::paper(dataset),
             Profile::Release => Self::release(dataset),
@@ -139,10 +139,10 @@ impl Config {
     }
 
     /// The `paper` preset: network input 640x640 (Pix3D) or 200x300 (cars).
-    pub fn paper(dataset: Dataset) -> Self {
+    pub fn paper(dataset: DatasetKind) -> Self {
         let (net_h, net_w) = match dataset {
-            Dataset::Pix3d => (640, 640),
-            Dataset::Cars => (200, 300),
+            DatasetKind::Pix3d => (640, 640),
+            DatasetKind::Cars => (200, 300),
         };
         Config {
             profile: Profile::Paper,
@@ -167,7 +167,7 @@ impl Config {
     }
 
     /// The `release` preset: network input 240x320 for every dataset.
-    pub fn release(dataset: Dataset) -> Self {
+    pub fn release(dataset: DatasetKind) -> Self {
         Config {
             profile: Profile::Release,
             net_h: 240,
@@ -185,18 +185,18 @@ impl Config {
     }
 
     /// 15 for Pix3D, 55 for cars (SPEC 1).
-    pub fn default_refiner_iterations(dataset: Dataset) -> usize {
+    pub fn default_refiner_iterations(dataset: DatasetKind) -> usize {
         match dataset {
-            Dataset::Pix3d => 15,
-            Dataset::Cars => 55,
+            DatasetKind::Pix3d => 15,
+            DatasetKind::Cars => 55,
         }
     }
 
     /// Full-image size `(H, W)` after dataset preprocessing (SPEC 2, 6).
     pub fn full_image_size(&self) -> (usize, usize) {
         match self.dataset {
-            Dataset::Pix3d => (640, 640),
-            Dataset::Cars => (200, 300),
+            DatasetKind::Pix3d => (640, 640),
+            DatasetKind::Cars => (200, 300),
         }
     }
 
@@ -215,7 +215,7 @@ impl Config {
 impl Default for Config {
     /// `paper` on Pix3D (SPEC 1: default profile `paper`).
     fn default() -> Self {
-        Self::paper(Dataset::Pix3d)
+        Self::paper(DatasetKind::Pix3d)
     }
 }
 
@@ -224,17 +224,17 @@ mod tests {
     use super::*;
     #[test]
     fn presets_match_spec_table() {
-        let p = Config::paper(Dataset::Cars);
+        let p = Config::paper(DatasetKind::Cars);
         assert_eq!((p.net_h, p.net_w, p.n_refiner), (200, 300, 55));
         assert_eq!(p.render_offset, [0.0, 0.0]);
-        let r = Config::release(Dataset::Pix3d);
+        let r = Config::release(DatasetKind::Pix3d);
         assert_eq!((r.net_h, r.net_w, r.n_refiner), (240, 320, 15));
         assert_eq!(r.init_rotation, InitRotation::ZUp);
         assert_eq!(r.focal_propagation, FocalPropagation::CoarseOnly);
         assert_eq!(r.crop_aspect_ratio(200, 300), 1.5);
         assert_eq!(p.crop_aspect_ratio(200, 300), 1.5);
         assert_eq!(
-            Config::paper(Dataset::Pix3d).crop_aspect_ratio(640, 640),
+            Config::paper(DatasetKind::Pix3d).crop_aspect_ratio(640, 640),
             1.0
         );
     }

@@ -2,8 +2,8 @@
 
 use std::path::PathBuf;
 
-use crate::synth::demo::{golden_dump_path, network_run, run_demo};
 use crate::pipeline::DumpLevel;
+use crate::synth::demo::{golden_dump_path, network_run, run_demo};
 use crate::Result;
 
 /// Run the embedded demo: oracle and (untrained) network predictor on a

@@ -7,7 +7,7 @@ use std::path::PathBuf;
 
 use clap::Args;
 
-use crate::base::config::{Config, Dataset as DsKind};
+use crate::base::config::{Config, DatasetKind as DsKind};
 use crate::eval::datasets::{cars, pix3d, Dataset};
 use crate::eval::*;
 use crate::{Error, Result};

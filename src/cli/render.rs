@@ -8,8 +8,8 @@ use std::sync::Arc;
 use clap::Args;
 
 use crate::base::geometry::{Intrinsics, Pose};
-use crate::io::mesh::{LoadOptions, Mesh};
 use crate::io::fs::{check_outputs, write_files_atomic};
+use crate::io::mesh::{LoadOptions, Mesh};
 use crate::io::safetensors::{serialize, to_le, Data, NamedTensor};
 use crate::stages::render::{RenderOutput, RenderParams, Renderer};
 use crate::{Error, Result};
@@ -137,7 +137,10 @@ fn write_outputs(a: &RenderArgs, out: &RenderOutput) -> Result<()> {
     if let Some(p) = &a.depth {
         let bytes = match ext(p).as_str() {
             "npy" => npy_f64(h, w, &out.depth),
-            _ => serialize(&[tensor("depth", vec![h, w], Data::F64(out.depth.clone()))], None)?,
+            _ => serialize(
+                &[tensor("depth", vec![h, w], Data::F64(out.depth.clone()))],
+                None,
+            )?,
         };
         files.push((p.clone(), bytes));
     }
@@ -145,10 +148,18 @@ fn write_outputs(a: &RenderArgs, out: &RenderOutput) -> Result<()> {
         files.push((p.clone(), out.mask_png_bytes()?));
     }
     if let Some(p) = &a.ids {
-        let bary: Vec<f64> = out.barycentric.iter().flat_map(|b| b.iter().copied()).collect();
+        let bary: Vec<f64> = out
+            .barycentric
+            .iter()
+            .flat_map(|b| b.iter().copied())
+            .collect();
         let bytes = serialize(
             &[
-                tensor("triangle_id", vec![h, w], Data::U32(out.triangle_id.clone())),
+                tensor(
+                    "triangle_id",
+                    vec![h, w],
+                    Data::U32(out.triangle_id.clone()),
+                ),
                 tensor("barycentric", vec![h, w, 2], Data::F64(bary)),
                 tensor("depth", vec![h, w], Data::F64(out.depth.clone())),
             ],
@@ -185,7 +196,12 @@ fn execute(a: &RenderArgs) -> Result<RenderOutput> {
     let names = ["-o", "--depth", "--mask", "--ids"];
     let named: Vec<(&str, &Path)> = names
         .iter()
-        .zip([Some(&a.output), a.depth.as_ref(), a.mask.as_ref(), a.ids.as_ref()])
+        .zip([
+            Some(&a.output),
+            a.depth.as_ref(),
+            a.mask.as_ref(),
+            a.ids.as_ref(),
+        ])
         .filter_map(|(n, p)| p.map(|p| (*n, p.as_path())))
         .collect();
     let _ = outs;

@@ -6,7 +6,7 @@ use std::sync::Arc;
 use serde_json::{json, Value};
 
 use super::args::{check_output, parse_numbers};
-use crate::base::config::{Config, Dataset, Profile};
+use crate::base::config::{Config, DatasetKind, Profile};
 use crate::dump::{Dump, IntoDumpData};
 use crate::io::mesh::{LoadOptions, Mesh};
 use crate::io::picture::Picture;
@@ -14,8 +14,8 @@ use crate::pipeline::{
     DumpLevel, NetworkPredictor, Observation, OraclePredictor, Pipeline, Predictor,
     ReplayPredictor, RunResult, StageKind,
 };
-use crate::stages::render::Renderer;
 use crate::stages::network::{FocalPoseNet, ResNetConfig, StateDict};
+use crate::stages::render::Renderer;
 use crate::{BBox, Error, Intrinsics, Pose, Real, Result};
 
 /// Network architectures `--arch` accepts.
@@ -353,8 +353,8 @@ pub fn run(args: RunArgs) -> Result<i32> {
         }
     }
     let dataset = match args.dataset {
-        DatasetArg::Pix3d => Dataset::Pix3d,
-        DatasetArg::Cars => Dataset::Cars,
+        DatasetArg::Pix3d => DatasetKind::Pix3d,
+        DatasetArg::Cars => DatasetKind::Cars,
     };
     let profile = match args.profile {
         ProfileArg::Paper => Profile::Paper,

@@ -268,7 +268,11 @@ pub fn compare(a: &Dump, b: &Dump, tol: &Tolerances) -> Report {
     let mut only_in_a = Vec::new();
     for ta in a.tensors() {
         match b.get(&ta.name) {
-            Some(tb) => tensors.push(compare_tensor(ta, tb, tol.of(crate::dump::names::stage_of(&ta.name)))),
+            Some(tb) => tensors.push(compare_tensor(
+                ta,
+                tb,
+                tol.of(crate::dump::names::stage_of(&ta.name)),
+            )),
             None => only_in_a.push(ta.name.clone()),
         }
     }
@@ -294,8 +298,14 @@ mod tests {
     use super::*;
     #[test]
     fn stage_of_names() {
-        assert_eq!(crate::dump::names::stage_of("iter01/net/layer3"), Stage::Network);
-        assert_eq!(crate::dump::names::stage_of("iter01/outputs"), Stage::Network);
+        assert_eq!(
+            crate::dump::names::stage_of("iter01/net/layer3"),
+            Stage::Network
+        );
+        assert_eq!(
+            crate::dump::names::stage_of("iter01/outputs"),
+            Stage::Network
+        );
         assert_eq!(crate::dump::names::stage_of("iter12/crop"), Stage::Crop);
         assert_eq!(crate::dump::names::stage_of("iter12/render"), Stage::Render);
         assert_eq!(crate::dump::names::stage_of("init/TCO"), Stage::Geometry);

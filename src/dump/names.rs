@@ -271,7 +271,14 @@ mod tests {
 
     #[test]
     fn foreign_names_are_not_parsed() {
-        for s in ["iter1/outputs", "iter00/outputs", "iter002/crop", "iter01/net/layer5", "x", "iter01/other"] {
+        for s in [
+            "iter1/outputs",
+            "iter00/outputs",
+            "iter002/crop",
+            "iter01/net/layer5",
+            "x",
+            "iter01/other",
+        ] {
             assert_eq!(Name::parse(s), None, "{s}");
         }
     }
@@ -284,8 +291,17 @@ mod tests {
         assert_eq!(stage_of("iter12/render"), Stage::Render);
         assert_eq!(stage_of("init/TCO"), Stage::Geometry);
         assert_eq!(stage_of("port/extra/mask"), Stage::Render);
-        assert_eq!(Name::parse("iter01/crop").unwrap().level(), DumpLevel::Images);
-        assert_eq!(Name::parse("iter01/net_input").unwrap().level(), DumpLevel::Full);
-        assert_eq!(Name::parse("iter01/features").unwrap().level(), DumpLevel::Geometry);
+        assert_eq!(
+            Name::parse("iter01/crop").unwrap().level(),
+            DumpLevel::Images
+        );
+        assert_eq!(
+            Name::parse("iter01/net_input").unwrap().level(),
+            DumpLevel::Full
+        );
+        assert_eq!(
+            Name::parse("iter01/features").unwrap().level(),
+            DumpLevel::Geometry
+        );
     }
 }

@@ -28,6 +28,7 @@
 //!   is recorded with its id and reason; the others go on.
 
 pub mod datasets;
+pub mod meshes;
 pub mod metrics;
 pub mod plots;
 
@@ -40,16 +41,16 @@ use std::sync::Arc;
 use rayon::prelude::*;
 use serde_json::{json, Value};
 
-use crate::eval::datasets::{Dataset, Sample};
-use crate::dump::IntoDumpData;
 use crate::base::geometry::Vec3;
-use crate::io::mesh::{LoadOptions, Mesh};
-use crate::eval::metrics::{aggregate, image_errors, Aggregates, EvalCase, PoseErrors};
 use crate::base::nprandom::RandomState;
+use crate::dump::IntoDumpData;
+use crate::eval::datasets::{Dataset, Sample};
+use crate::eval::metrics::{aggregate, image_errors, Aggregates, EvalCase, PoseErrors};
+use crate::io::mesh::{LoadOptions, Mesh};
 use crate::io::picture::Picture;
 use crate::pipeline::{
-    DumpLevel, RunGeometry, IterationInput, Observation, OraclePredictor, Pipeline, Prediction,
-    Predictor,
+    DumpLevel, IterationInput, Observation, OraclePredictor, Pipeline, Prediction, Predictor,
+    RunGeometry,
 };
 use crate::stages::render::Renderer;
 use crate::{BBox, Config, Error, Intrinsics, Pose, Real, Result};
@@ -495,7 +496,11 @@ impl<T: Real> NoisyPredictor<T> {
 }
 
 impl<T: Real> Predictor<T> for NoisyPredictor<T> {
-    fn predict(&mut self, geo: &RunGeometry<T>, input: &IterationInput<T>) -> Result<Prediction<T>> {
+    fn predict(
+        &mut self,
+        geo: &RunGeometry<T>,
+        input: &IterationInput<T>,
+    ) -> Result<Prediction<T>> {
         let mut p = self.oracle.predict(geo, input)?;
         for o in p.outputs.iter_mut() {
             *o += T::from_f64(self.sigma * self.normal());
@@ -557,7 +562,8 @@ pub fn load_observation(
         }
         None => None,
     };
-    let pre = crate::stages::preprocess::release_preprocess(&pic, mask.as_deref(), &s.k, target_hw)?;
+    let pre =
+        crate::stages::preprocess::release_preprocess(&pic, mask.as_deref(), &s.k, target_hw)?;
     let bbox = pre.bbox.unwrap_or(s.bbox);
     Ok((pre.image, pre.k, bbox))
 }

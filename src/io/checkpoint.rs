@@ -6,8 +6,8 @@
 //! pickle code). A `module.` prefix (DataParallel) is stripped.
 //! `num_batches_tracked` (int64 in PyTorch) is stored as f32.
 
-use crate::{Error, Result, Tensor};
 use crate::io::safetensors::{Data, NamedTensor};
+use crate::{Error, Result, Tensor};
 use std::collections::BTreeMap;
 use std::path::Path;
 
@@ -57,7 +57,10 @@ pub fn parse_safetensors_limited(
             other => {
                 return Err(Error::format(
                     origin,
-                    format!("tensor {name}: unsupported dtype {} (F32, F64, I64)", other.dtype_name()),
+                    format!(
+                        "tensor {name}: unsupported dtype {} (F32, F64, I64)",
+                        other.dtype_name()
+                    ),
                 ))
             }
         };

@@ -93,7 +93,8 @@ pub fn read_file_bounded_by(path: &Path, limit: u64) -> Result<Vec<u8>> {
 /// [`read_file_bounded_by`] decoded as UTF-8 text (an error names the file).
 pub fn read_text_bounded_by(path: &Path, limit: u64) -> Result<String> {
     let bytes = read_file_bounded_by(path, limit)?;
-    String::from_utf8(bytes).map_err(|_| Error::format(path.display().to_string(), "not UTF-8 text"))
+    String::from_utf8(bytes)
+        .map_err(|_| Error::format(path.display().to_string(), "not UTF-8 text"))
 }
 
 /// [`read_text_bounded_by`] with the global `max_file_bytes` limit.
@@ -163,7 +164,10 @@ pub fn write_files_atomic(files: &[(PathBuf, Vec<u8>)]) -> Result<()> {
         if !dir.is_dir() {
             return Err(Error::io(
                 p,
-                std::io::Error::new(std::io::ErrorKind::NotFound, format!("folder {} does not exist", dir.display())),
+                std::io::Error::new(
+                    std::io::ErrorKind::NotFound,
+                    format!("folder {} does not exist", dir.display()),
+                ),
             ));
         }
     }
@@ -197,10 +201,17 @@ pub fn same_file(a: &Path, b: &Path) -> bool {
 /// given twice, none the same file as an input, and none that exists unless
 /// `force` (and then only a regular file). `outputs` and `inputs` are
 /// `(option name, path)` pairs.
-pub fn check_outputs(outputs: &[(&str, &Path)], inputs: &[(&str, &Path)], force: bool) -> Result<()> {
+pub fn check_outputs(
+    outputs: &[(&str, &Path)],
+    inputs: &[(&str, &Path)],
+    force: bool,
+) -> Result<()> {
     for (i, (oa, pa)) in outputs.iter().enumerate() {
         for (ob, pb) in &outputs[..i] {
-            if pa == pb || same_file(pa, pb) || (parent_dir(pa) == parent_dir(pb) && pa.file_name() == pb.file_name()) {
+            if pa == pb
+                || same_file(pa, pb)
+                || (parent_dir(pa) == parent_dir(pb) && pa.file_name() == pb.file_name())
+            {
                 return Err(Error::invalid(
                     "outputs",
                     format!("{ob} and {oa} name the same file {}", pa.display()),
@@ -211,7 +222,10 @@ pub fn check_outputs(outputs: &[(&str, &Path)], inputs: &[(&str, &Path)], force:
             if same_file(pa, pb) {
                 return Err(Error::invalid(
                     "outputs",
-                    format!("{oa} {} is the input {ib}: refusing to overwrite an input", pa.display()),
+                    format!(
+                        "{oa} {} is the input {ib}: refusing to overwrite an input",
+                        pa.display()
+                    ),
                 ));
             }
         }
@@ -241,7 +255,10 @@ mod tests {
         std::fs::create_dir(&sub).unwrap();
         assert!(write_atomic(&sub, b"x").is_err());
         // Nothing else left in the folder.
-        let names: Vec<_> = std::fs::read_dir(d.path()).unwrap().map(|e| e.unwrap().file_name()).collect();
+        let names: Vec<_> = std::fs::read_dir(d.path())
+            .unwrap()
+            .map(|e| e.unwrap().file_name())
+            .collect();
         assert_eq!(names.len(), 2, "{names:?}");
     }
 

@@ -139,4 +139,3 @@ pub fn json_matrix(v: &Value, rows: usize, cols: usize, what: &str) -> Result<Ve
         })
         .collect()
 }
-

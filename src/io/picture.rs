@@ -56,7 +56,13 @@ impl Picture {
 
     /// Encode as PNG and write atomically.
     pub fn save_png(&self, path: &Path) -> Result<()> {
-        write_png(path, self.width, self.height, image::ExtendedColorType::Rgb8, &self.rgb)
+        write_png(
+            path,
+            self.width,
+            self.height,
+            image::ExtendedColorType::Rgb8,
+            &self.rgb,
+        )
     }
 }
 
@@ -91,7 +97,12 @@ pub fn png_bytes(
 
 /// Interleaved `H x W x C` u8 pixels to a `C x H x W` tensor of `u8 / 255`
 /// (the one HWC -> CHW conversion of the crate; SPEC 2).
-pub fn hwc_u8_to_chw<T: Real>(hwc: &[u8], height: usize, width: usize, channels: usize) -> Tensor<T> {
+pub fn hwc_u8_to_chw<T: Real>(
+    hwc: &[u8],
+    height: usize,
+    width: usize,
+    channels: usize,
+) -> Tensor<T> {
     let plane = width * height;
     let mut data = vec![T::zero(); channels * plane];
     let s = T::from_f64(255.0);

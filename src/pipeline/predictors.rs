@@ -42,7 +42,8 @@ pub struct Prediction<T> {
 pub trait Predictor<T: Real> {
     /// Predict the update for one iteration. `geo` recomputes crop
     /// intrinsics the way the loop does (for predictors that need it).
-    fn predict(&mut self, geo: &RunGeometry<T>, input: &IterationInput<T>) -> Result<Prediction<T>>;
+    fn predict(&mut self, geo: &RunGeometry<T>, input: &IterationInput<T>)
+        -> Result<Prediction<T>>;
 }
 
 /// The coarse and refiner networks (SPEC 3).
@@ -52,7 +53,11 @@ pub struct NetworkPredictor<T> {
 }
 
 impl<T: Real> Predictor<T> for NetworkPredictor<T> {
-    fn predict(&mut self, _geo: &RunGeometry<T>, input: &IterationInput<T>) -> Result<Prediction<T>> {
+    fn predict(
+        &mut self,
+        _geo: &RunGeometry<T>,
+        input: &IterationInput<T>,
+    ) -> Result<Prediction<T>> {
         let net = match input.stage {
             StageKind::Coarse => &self.coarse,
             StageKind::Refiner => &self.refiner,
@@ -84,7 +89,11 @@ pub struct OraclePredictor<T> {
 }
 
 impl<T: Real> Predictor<T> for OraclePredictor<T> {
-    fn predict(&mut self, geo: &RunGeometry<T>, input: &IterationInput<T>) -> Result<Prediction<T>> {
+    fn predict(
+        &mut self,
+        geo: &RunGeometry<T>,
+        input: &IterationInput<T>,
+    ) -> Result<Prediction<T>> {
         let vf = (self.target_k.fx / input.k_in.fx).ln();
         let k_out = update_focal(input.k_in, vf)?;
         let (_, k_crop_out) = geo.crop(&k_out, input.pose)?;
@@ -109,16 +118,16 @@ pub struct ReplayPredictor {
 }
 
 impl<T: Real> Predictor<T> for ReplayPredictor {
-    fn predict(&mut self, _geo: &RunGeometry<T>, input: &IterationInput<T>) -> Result<Prediction<T>> {
+    fn predict(
+        &mut self,
+        _geo: &RunGeometry<T>,
+        input: &IterationInput<T>,
+    ) -> Result<Prediction<T>> {
         let i = input.index;
         let outputs_name = iter_name(i, IterTensor::Outputs);
         let v = self.dump.get_f64(&outputs_name)?;
         if v.len() != 10 {
-            return Err(Error::shape(
-                outputs_name,
-                "10 values",
-                v.len().to_string(),
-            ));
+            return Err(Error::shape(outputs_name, "10 values", v.len().to_string()));
         }
         let mut outputs = [T::zero(); 10];
         for (o, x) in outputs.iter_mut().zip(&v) {
@@ -145,4 +154,3 @@ impl<T: Real> Predictor<T> for ReplayPredictor {
         })
     }
 }
-

@@ -31,4 +31,3 @@ pub struct RunResult<T> {
     pub k: Intrinsics<T>,
     pub dump: Dump,
 }
-

@@ -87,12 +87,20 @@ pub fn cpu_features() -> String {
 
 fn push_pose<T: Real + IntoDumpData>(d: &mut Dump, name: Name, p: &Pose<T>) {
     let m = p.to_matrix4();
-    d.push(&name.to_string(), &[4, 4], m.iter().flatten().copied().collect());
+    d.push(
+        &name.to_string(),
+        &[4, 4],
+        m.iter().flatten().copied().collect(),
+    );
 }
 
 fn push_k<T: Real + IntoDumpData>(d: &mut Dump, name: Name, k: &Intrinsics<T>) {
     let m = k.to_matrix();
-    d.push(&name.to_string(), &[3, 3], m.iter().flatten().copied().collect());
+    d.push(
+        &name.to_string(),
+        &[3, 3],
+        m.iter().flatten().copied().collect(),
+    );
 }
 
 fn push_box<T: Real + IntoDumpData>(d: &mut Dump, name: Name, b: &BBox<T>) {
@@ -244,11 +252,22 @@ impl<T: Real + IntoDumpData> Pipeline<T> {
     }
 
     /// Crop (docs/spec.md 4.2-4.3) for `(k_in, pose)`.
-    fn crop_stage(&self, obs: &Observation<T>, k_in: &Intrinsics<T>, pose: &Pose<T>) -> Result<CropStage<T>> {
+    fn crop_stage(
+        &self,
+        obs: &Observation<T>,
+        k_in: &Intrinsics<T>,
+        pose: &Pose<T>,
+    ) -> Result<CropStage<T>> {
         let cfg = &self.geometry.config;
         let points_uv = project_points_robust(k_in, pose, &self.geometry.crop_points)?;
         let (crop_box, k_crop) = self.geometry.crop(k_in, pose)?;
-        let crop = roi_align(&obs.image, &crop_box.crop_box, cfg.net_h, cfg.net_w, SAMPLING_RATIO)?;
+        let crop = roi_align(
+            &obs.image,
+            &crop_box.crop_box,
+            cfg.net_h,
+            cfg.net_w,
+            SAMPLING_RATIO,
+        )?;
         Ok(CropStage {
             points_uv,
             crop_box,
@@ -258,7 +277,11 @@ impl<T: Real + IntoDumpData> Pipeline<T> {
     }
 
     /// Render (docs/spec.md 4.4) at the crop intrinsics.
-    fn render_stage(&self, k_crop: &Intrinsics<T>, pose: &Pose<T>) -> Result<crate::stages::render::RenderOutput> {
+    fn render_stage(
+        &self,
+        k_crop: &Intrinsics<T>,
+        pose: &Pose<T>,
+    ) -> Result<crate::stages::render::RenderOutput> {
         let cfg = &self.geometry.config;
         self.renderer.render(&RenderParams {
             height: cfg.net_h,
@@ -304,7 +327,11 @@ impl<T: Real + IntoDumpData> Pipeline<T> {
         let net_input = Tensor::from_vec(&[1, 6, net_h, net_w], input)?;
         if self.dump_level >= DumpLevel::Images {
             d.push_tensor(&iter_name(index, IterTensor::Crop), &c.crop);
-            d.push(&iter_name(index, IterTensor::Render), &[3, net_h, net_w], render.rgb_planes());
+            d.push(
+                &iter_name(index, IterTensor::Render),
+                &[3, net_h, net_w],
+                render.rgb_planes(),
+            );
         }
         if self.dump_level >= DumpLevel::Full {
             d.push(
@@ -333,7 +360,9 @@ impl<T: Real + IntoDumpData> Pipeline<T> {
                     [1, rest @ ..] => rest.to_vec(),
                     s => s.to_vec(),
                 };
-                let layer = name.strip_prefix("layer").and_then(|l| l.parse::<u8>().ok());
+                let layer = name
+                    .strip_prefix("layer")
+                    .and_then(|l| l.parse::<u8>().ok());
                 let key = match layer {
                     Some(l) => iter_name(index, IterTensor::Layer(l)),
                     None => format!("iter{index:02}/net/{name}"),
@@ -344,7 +373,11 @@ impl<T: Real + IntoDumpData> Pipeline<T> {
         if let Some(f) = &pred.features {
             d.push_tensor(&iter_name(index, IterTensor::Features), f);
         }
-        d.push(&iter_name(index, IterTensor::Outputs), &[10], pred.outputs.to_vec());
+        d.push(
+            &iter_name(index, IterTensor::Outputs),
+            &[10],
+            pred.outputs.to_vec(),
+        );
         // Update (docs/spec.md 4.5): focal first, then the pose with the
         // crop intrinsics of the updated K.
         let out = NetOutput::from_array(pred.outputs);

@@ -644,10 +644,13 @@ pub fn resize_lanczos_pil(image: &Picture, out_hw: (usize, usize)) -> Result<Pic
     Picture::new(cur_w, oh, out)
 }
 
+/// Width the released cars readers resize every image to.
+pub const CARS_RESIZED_WIDTH: usize = 300;
+
 /// The released cars readers' first step: resize to width 300,
 /// `H = int(300 * h / w)`, with [`resize_lanczos_pil`].
 pub fn cars_resize(image: &Picture) -> Result<Picture> {
-    let w = crate::eval::datasets::cars::RESIZED_WIDTH;
+    let w = CARS_RESIZED_WIDTH;
     let h = ((w * image.height) as f64 / image.width.max(1) as f64) as usize;
     resize_lanczos_pil(image, (h, w))
 }

@@ -11,17 +11,17 @@ use std::sync::Arc;
 
 use serde_json::{json, Value};
 
-use crate::dump::compare::{compare, Report, Tolerances};
-use crate::base::config::{Config, Dataset};
-use crate::dump::Dump;
+use crate::base::config::{Config, DatasetKind};
 use crate::base::geometry::{mat_mul, transpose};
+use crate::dump::compare::{compare, Report, Tolerances};
+use crate::dump::Dump;
 use crate::io::mesh::{LoadOptions, Mesh};
 use crate::io::picture::Picture;
 use crate::pipeline::{
     DumpLevel, NetworkPredictor, Observation, OraclePredictor, Pipeline, Predictor, RunResult,
 };
-use crate::stages::render::{RenderParams, Renderer};
 use crate::stages::network::{generate_weights, FocalPoseNet, ResNetConfig, StateDict};
+use crate::stages::render::{RenderParams, Renderer};
 use crate::{BBox, Error, Intrinsics, Pose, Real, Result};
 
 /// The demo mesh, committed in the repository.
@@ -65,7 +65,7 @@ fn rot_y(a: f64) -> [[f64; 3]; 3] {
 
 /// Build the demo case: load the mesh, render the observation.
 pub fn demo_case() -> Result<DemoCase> {
-    let config = Config::release(Dataset::Pix3d);
+    let config = Config::release(DatasetKind::Pix3d);
     let mesh = Mesh::load_obj(&demo_mesh_path(), &LoadOptions::default())?;
     let renderer = Arc::new(Renderer::new(Arc::new(mesh))?);
     // Ground truth: the y-up chair upright, seen from slightly above, 1.8 m

@@ -19,11 +19,11 @@ use std::sync::Arc;
 use rayon::prelude::*;
 use serde_json::{json, Value};
 
-use crate::synth::samplers::{sample_scene, Rng, SynthKind};
 use crate::base::geometry::mat_mul;
 use crate::io::mesh::{LoadOptions, Mesh};
 use crate::io::picture::Picture;
 use crate::stages::render::{RenderParams, Renderer};
+use crate::synth::samplers::{sample_scene, Rng, SynthKind};
 use crate::{Error, Intrinsics, Pose, Result};
 
 /// A mesh of the synthetic dataset.

@@ -8,7 +8,6 @@ use crate::support::root;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-
 /// A fresh scratch folder holding every hostile fixture.
 struct Fx {
     dir: PathBuf,

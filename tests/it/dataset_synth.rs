@@ -4,7 +4,6 @@
 
 use crate::support::root;
 
-
 use focalpose::synth::samplers::{
     camera_spherical, euler_sxyz, perturb_box, refiner_noise, sample_scene, uniform_rotation,
     world_to_camera, Rng, SynthKind,

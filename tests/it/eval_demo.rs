@@ -7,7 +7,7 @@ use crate::support::root;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use focalpose::config::{Config, Dataset as DsKind};
+use focalpose::config::{Config, DatasetKind as DsKind};
 use focalpose::eval::datasets::pix3d;
 use focalpose::eval::*;
 

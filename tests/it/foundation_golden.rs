@@ -5,8 +5,9 @@
 //! A missing golden file fails the test.
 
 use crate::support::root;
-use focalpose::config::{Config, Dataset, PoseLossReduction};
+use focalpose::config::{Config, DatasetKind, PoseLossReduction};
 use focalpose::crop::{deepim_crop_box, k_crop, roi_align};
+use focalpose::eval::metrics::{aggregate, image_errors, median, EvalCase, PoseErrors};
 use focalpose::geometry::{
     bbox_from_points, project_points, project_points_robust, transform_points, Vec3,
 };
@@ -14,7 +15,6 @@ use focalpose::init::initial_theta;
 use focalpose::losses::{
     batch_losses, huber_focal, huber_focal_broadcast, loss_dr, pose_loss, LossSample,
 };
-use focalpose::eval::metrics::{aggregate, image_errors, median, EvalCase, PoseErrors};
 use focalpose::nprandom::{release_padding_ids, release_subset_ids, RandomState};
 use focalpose::update::{gram_schmidt, update_focal, update_pose, NetOutput};
 use focalpose::{BBox, Intrinsics, Pose, Real, Tensor};
@@ -261,8 +261,8 @@ fn init<T: Real>(tol: Tol) {
         g.input::<f64>("img_hw"),
         g.input::<T>("points"),
     );
-    let rel_cfg = Config::release(Dataset::Pix3d);
-    let pap_cfg = Config::paper(Dataset::Pix3d);
+    let rel_cfg = Config::release(DatasetKind::Pix3d);
+    let pap_cfg = Config::paper(DatasetKind::Pix3d);
     let (mut r, mut p) = (vec![], vec![]);
     for b in 0..bn {
         let imhw = (hw[2 * b] as usize, hw[2 * b + 1] as usize);
@@ -590,7 +590,7 @@ fn losses<T: Real>(tol: Tol) {
         &g.out::<T>("L_H_release"),
         tol,
     );
-    let rel_l = batch_losses(&Config::release(Dataset::Pix3d), &samples).unwrap();
+    let rel_l = batch_losses(&Config::release(DatasetKind::Pix3d), &samples).unwrap();
     check(
         "losses/L_focal_release",
         &rel_l.focal,
@@ -603,7 +603,7 @@ fn losses<T: Real>(tol: Tol) {
         &g.out::<T>("total_release"),
         tol,
     );
-    let pap_l = batch_losses(&Config::paper(Dataset::Pix3d), &samples).unwrap();
+    let pap_l = batch_losses(&Config::paper(DatasetKind::Pix3d), &samples).unwrap();
     check(
         "losses/L_focal_paper",
         &pap_l.focal,

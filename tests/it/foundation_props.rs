@@ -2,14 +2,14 @@
 //! orthonormality, zero errors for identical poses), determinism across
 //! rayon thread counts, and a typed error for every bad-input case.
 
-use focalpose::config::{Config, Dataset, InitDepth, PoseLossReduction};
+use focalpose::config::{Config, DatasetKind, InitDepth, PoseLossReduction};
 use focalpose::crop::{deepim_crop_box, k_crop, roi_align};
+use focalpose::eval::metrics::{aggregate, image_errors, median, rotation_error, EvalCase};
 use focalpose::geometry::{
     bbox_from_points, det, mat_mul, project_points, project_points_robust, transpose, Vec3,
 };
 use focalpose::init::initial_theta;
 use focalpose::losses::{huber_focal, huber_focal_broadcast, pose_loss, proj_l1};
-use focalpose::eval::metrics::{aggregate, image_errors, median, rotation_error, EvalCase};
 use focalpose::nprandom::{
     gather_points, release_choice_ids, release_padding_ids, release_point_subset,
     release_subset_ids, RandomState,
@@ -248,8 +248,8 @@ fn crop_for_iteration_matches_the_parts() {
     let mut rng = Rng(5);
     let pts = cube();
     for (cfg, hw) in [
-        (Config::release(Dataset::Cars), (200, 300)),
-        (Config::paper(Dataset::Pix3d), (640, 640)),
+        (Config::release(DatasetKind::Cars), (200, 300)),
+        (Config::paper(DatasetKind::Pix3d), (640, 640)),
     ] {
         let (k, pose) = (rng.k(), rng.pose());
         let (c, kc) = focalpose::crop::crop_for_iteration(&cfg, &k, &pose, &pts, hw).unwrap();
@@ -449,7 +449,7 @@ fn bad_input_roi_align() {
 
 #[test]
 fn bad_input_init() {
-    let cfg = Config::release(Dataset::Pix3d);
+    let cfg = Config::release(DatasetKind::Pix3d);
     let k = Intrinsics::new(600., 600., 320., 320.);
     let pts = cube();
     let b = BBox::new(100., 100., 200., 220.);
@@ -502,7 +502,7 @@ fn bad_input_init() {
     is_err(initial_theta(&c2, &b, &k, (640, 640), &pts), "f0 = 0");
     c2.f0 = -5.0;
     is_err(initial_theta(&c2, &b, &k, (640, 640), &pts), "f0 < 0");
-    let mut p = Config::paper(Dataset::Pix3d);
+    let mut p = Config::paper(DatasetKind::Pix3d);
     is_err(initial_theta(&p, &b, &k, (0, 640), &pts), "zero image size");
     p.init_depth = InitDepth::Fixed(0.0);
     is_err(initial_theta(&p, &b, &k, (640, 640), &pts), "z0 = 0");

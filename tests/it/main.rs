@@ -5,6 +5,7 @@
 mod support;
 mod torch_reference_common;
 
+mod architecture;
 mod cli_hostile;
 mod cli_pipeline;
 mod dataset_readers;

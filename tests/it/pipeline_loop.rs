@@ -2,11 +2,11 @@
 //! the demo case, oracle convergence for both profiles, replay, thread-count
 //! independence, and `compare` localising an injected perturbation.
 
+use focalpose::config::{Config, DatasetKind, Profile};
 use focalpose::dump::compare::{compare, Tolerances};
-use focalpose::config::{Config, Dataset, Profile};
-use focalpose::synth::demo::{demo_case, golden_dump_path, network_run, oracle_run, DemoCase};
 use focalpose::dump::Dump;
 use focalpose::pipeline::{cpu_features, DumpLevel, Pipeline, ReplayPredictor};
+use focalpose::synth::demo::{demo_case, golden_dump_path, network_run, oracle_run, DemoCase};
 use focalpose::{Pose, Real};
 
 fn case() -> DemoCase {
@@ -63,7 +63,7 @@ fn demo_network_dump_matches_committed_golden() {
 
 fn oracle_converges(profile: Profile) {
     let mut c = case();
-    c.config = Config::new(profile, Dataset::Pix3d);
+    c.config = Config::new(profile, DatasetKind::Pix3d);
     c.config.n_refiner = 2;
     let r64 = oracle_run::<f64>(&c, DumpLevel::Geometry).unwrap();
     let r32 = oracle_run::<f32>(&c, DumpLevel::Geometry).unwrap();

@@ -5,7 +5,8 @@ use crate::support::root;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
-use focalpose::mesh::{LoadOptions, Mesh, MeshDb};
+use focalpose::eval::meshes::MeshDb;
+use focalpose::mesh::{LoadOptions, Mesh};
 use focalpose::render::{RenderParams, Renderer, NO_HIT};
 use focalpose::{Error, Intrinsics, Pose};
 

@@ -14,7 +14,6 @@ use focalpose::render::{RenderOutput, RenderParams, Renderer, NO_HIT};
 use focalpose::{Intrinsics, Pose};
 use safetensors::SafeTensors;
 
-
 fn f64s(st: &SafeTensors, name: &str) -> Vec<f64> {
     let t = st
         .tensor(name)

@@ -11,7 +11,6 @@ use focalpose::{Error, Tensor};
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
-
 fn ckpt_path() -> PathBuf {
     root().join("golden/resnet/r50_div16.pth.tar")
 }

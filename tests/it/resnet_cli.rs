@@ -9,7 +9,6 @@ use std::collections::BTreeMap;
 
 use std::process::Command;
 
-
 fn rel(a: &[f64], b: &[f64]) -> f64 {
     let mag = b.iter().fold(0f64, |m, v| m.max(v.abs()));
     a.iter().zip(b).fold(0f64, |m, (x, y)| m.max((x - y).abs())) / mag

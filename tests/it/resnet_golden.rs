@@ -13,7 +13,6 @@ use focalpose::resnet::{
 use focalpose::{Real, Tensor};
 use std::collections::BTreeMap;
 
-
 /// Tolerances: max |ours - torch| relative to max |torch| of the tensor.
 const TOL_F32: f64 = 1e-4;
 const TOL_F64: f64 = 1e-10;

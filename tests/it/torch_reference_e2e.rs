@@ -11,10 +11,9 @@
 //!   magnitude) on every shared tensor after the render, and the render
 //!   (copied from the Rust run) is identical.
 
-
+use crate::torch_reference_common as common;
 use focalpose::dump::compare::{compare, Stage, Tolerance, Tolerances};
 use focalpose::pipeline::DumpLevel;
-use crate::torch_reference_common as common;
 
 const STAGES: [Stage; 4] = [Stage::Geometry, Stage::Crop, Stage::Render, Stage::Network];
 

@@ -22,9 +22,7 @@ mod common {
     use super::*;
     /// `golden/torch_reference/<rel>`.
     pub fn golden(rel: &str) -> PathBuf {
-        root()
-            .join("golden/torch_reference")
-            .join(rel)
+        root().join("golden/torch_reference").join(rel)
     }
     /// A committed dump (missing: the test fails).
     pub fn read_dump(path: &Path) -> Dump {

@@ -18,17 +18,15 @@ use crate::support::root;
 use std::path::{Path, PathBuf};
 
 use focalpose::dump::compare::{compare, Tolerances};
-use focalpose::dump::Dump;
 use focalpose::dump::report::{file_stem, is_image_like, write_report, ReportLabels};
+use focalpose::dump::Dump;
 use focalpose::Error;
 
 mod common {
     use super::*;
     /// `golden/torch_reference/<rel>`.
     pub fn golden(rel: &str) -> PathBuf {
-        root()
-            .join("golden/torch_reference")
-            .join(rel)
+        root().join("golden/torch_reference").join(rel)
     }
     /// A committed dump (missing: the test fails).
     pub fn read_dump(path: &Path) -> Dump {

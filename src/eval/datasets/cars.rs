@@ -38,7 +38,7 @@ use crate::base::geometry::{mat_mul, transpose};
 use crate::{BBox, Error, Intrinsics, Pose, Result};
 
 /// Width the released code resizes every cars image to.
-pub const RESIZED_WIDTH: usize = 300;
+pub const RESIZED_WIDTH: usize = crate::stages::preprocess::CARS_RESIZED_WIDTH;
 
 fn rx(a: f64) -> [[f64; 3]; 3] {
     let (s, c) = (libm::sin(a), libm::cos(a));

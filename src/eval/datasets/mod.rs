@@ -16,8 +16,6 @@ pub mod pix3d;
 
 use std::path::PathBuf;
 
-
-
 use crate::{BBox, Error, Intrinsics, Pose, Result};
 
 /// One annotated image.
@@ -100,4 +98,3 @@ pub(crate) fn rz_pi_mat(m: &[[f64; 3]; 3]) -> [[f64; 3]; 3] {
 pub(crate) fn rz_pi_vec(v: &[f64; 3]) -> [f64; 3] {
     [-v[0], -v[1], v[2]]
 }
-

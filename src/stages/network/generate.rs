@@ -22,8 +22,8 @@
 //! `[0.5, 1.5]`; `num_batches_tracked` = 0; linear weight and bias
 //! `±1/sqrt(feature_dim)`. Network inputs use the same stream with `[0, 1)`.
 
-use crate::io::checkpoint::StateDict;
 use super::{expected_tensors, ResNetConfig};
+use crate::io::checkpoint::StateDict;
 use crate::Tensor;
 
 pub use crate::base::rng::{fnv1a64, splitmix64};

@@ -18,8 +18,8 @@
 pub mod generate;
 pub mod layers;
 
-pub use generate::{generate_input, generate_weights};
 pub use crate::io::checkpoint::StateDict;
+pub use generate::{generate_input, generate_weights};
 
 use crate::{Error, Real, Result, Tensor};
 use layers::{global_avg_pool, maxpool3s2, ConvBn, Linear};

@@ -223,7 +223,12 @@ impl RenderOutput {
 
     /// The colour as 8-bit RGB PNG bytes.
     pub fn png_bytes(&self) -> Result<Vec<u8>> {
-        png_bytes(self.width, self.height, image::ExtendedColorType::Rgb8, &self.rgb)
+        png_bytes(
+            self.width,
+            self.height,
+            image::ExtendedColorType::Rgb8,
+            &self.rgb,
+        )
     }
 
     /// The mask as 8-bit grey PNG bytes (255 = hit).

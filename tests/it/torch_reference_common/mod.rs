@@ -7,8 +7,8 @@
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
+use focalpose::config::{Config, DatasetKind, Profile};
 use focalpose::dump::compare::{Report, Stage};
-use focalpose::config::{Config, Dataset, Profile};
 use focalpose::dump::{Dump, IntoDumpData};
 use focalpose::mesh::{LoadOptions, Mesh};
 use focalpose::picture::Picture;
@@ -99,8 +99,8 @@ pub fn run_case<T: Real + IntoDumpData>(c: &Value, level: DumpLevel) -> Dump {
         _ => Profile::Release,
     };
     let dataset = match c["dataset"].as_str().unwrap() {
-        "pix3d" => Dataset::Pix3d,
-        _ => Dataset::Cars,
+        "pix3d" => DatasetKind::Pix3d,
+        _ => DatasetKind::Cars,
     };
     let mut cfg = Config::new(profile, dataset);
     cfg.n_refiner = c["iterations"].as_u64().unwrap() as usize;
