@@ -60,6 +60,11 @@ pub struct Limits {
     /// rendering parameter is built. Default 65536 (the pixel count is
     /// bounded separately by the renderer).
     pub max_render_side: u64,
+    /// Largest number of loop iterations (coarse + refiner) of one run, the
+    /// bound on `--iterations` (and on a replayed dump's count). Default
+    /// 10 000: float32 rotation drift over that many updates stays inside
+    /// the renderer's rotation tolerance (docs/spec.md 4.4).
+    pub max_iterations: u64,
 }
 
 impl Default for Limits {
@@ -77,6 +82,7 @@ impl Default for Limits {
             max_pickle_depth: 64,
             max_pickle_values: 1 << 22,
             max_render_side: 65536,
+            max_iterations: 10_000,
         }
     }
 }
@@ -85,7 +91,7 @@ static GLOBAL: OnceLock<Limits> = OnceLock::new();
 
 impl Limits {
     /// The names accepted in [`ENV_VAR`] (the field names).
-    pub const NAMES: [&'static str; 11] = [
+    pub const NAMES: [&'static str; 12] = [
         "max_file_bytes",
         "max_image_pixels",
         "max_texture_pixels",
@@ -97,6 +103,7 @@ impl Limits {
         "max_pickle_depth",
         "max_pickle_values",
         "max_render_side",
+        "max_iterations",
     ];
 
     fn slot(&mut self, name: &str) -> Option<&mut u64> {
@@ -112,6 +119,7 @@ impl Limits {
             "max_pickle_depth" => &mut self.max_pickle_depth,
             "max_pickle_values" => &mut self.max_pickle_values,
             "max_render_side" => &mut self.max_render_side,
+            "max_iterations" => &mut self.max_iterations,
             _ => return None,
         })
     }

@@ -24,4 +24,6 @@ pub use predictors::{
     IterationInput, NetworkPredictor, OraclePredictor, Prediction, Predictor, ReplayPredictor,
 };
 pub use results::{IterationRecord, RunResult};
-pub use run::{cpu_features, Observation, Pipeline, RunGeometry, StageKind, SAMPLING_RATIO};
+pub use run::{
+    cpu_features, Observation, Pipeline, RunFailure, RunGeometry, StageKind, Step, SAMPLING_RATIO,
+};

@@ -85,26 +85,119 @@ pub fn cpu_features() -> String {
     s
 }
 
-fn push_pose<T: Real + IntoDumpData>(d: &mut Dump, name: Name, p: &Pose<T>) {
-    let m = p.to_matrix4();
-    d.push(
-        &name.to_string(),
-        &[4, 4],
-        m.iter().flatten().copied().collect(),
-    );
+/// Where an iteration's tensors go: the run's dump, or nowhere when the
+/// caller keeps no dump ([`Pipeline::keep_dump`] false: the loop then holds
+/// no per-iteration tensors at all).
+struct Sink<'a>(Option<&'a mut Dump>);
+
+impl Sink<'_> {
+    fn on(&self) -> bool {
+        self.0.is_some()
+    }
+
+    fn push<E: IntoDumpData>(
+        &mut self,
+        name: &str,
+        shape: &[usize],
+        data: impl FnOnce() -> Vec<E>,
+    ) {
+        if let Some(d) = self.0.as_deref_mut() {
+            d.push(name, shape, data());
+        }
+    }
+
+    fn pose<T: Real + IntoDumpData>(&mut self, name: Name, p: &Pose<T>) {
+        let m = p.to_matrix4();
+        self.push(&name.to_string(), &[4, 4], || {
+            m.iter().flatten().copied().collect()
+        });
+    }
+
+    fn k<T: Real + IntoDumpData>(&mut self, name: Name, k: &Intrinsics<T>) {
+        let m = k.to_matrix();
+        self.push(&name.to_string(), &[3, 3], || {
+            m.iter().flatten().copied().collect()
+        });
+    }
+
+    fn bbox<T: Real + IntoDumpData>(&mut self, name: Name, b: &BBox<T>) {
+        self.push(&name.to_string(), &[4], || b.to_array().to_vec());
+    }
 }
 
-fn push_k<T: Real + IntoDumpData>(d: &mut Dump, name: Name, k: &Intrinsics<T>) {
-    let m = k.to_matrix();
-    d.push(
-        &name.to_string(),
-        &[3, 3],
-        m.iter().flatten().copied().collect(),
-    );
+/// The step of an iteration that failed ([`RunFailure::step`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Step {
+    /// Projection, crop box, crop intrinsics and roi_align (4.2-4.3).
+    Crop,
+    /// The render at the crop intrinsics (4.4).
+    Render,
+    /// The predictor (network, oracle or replay).
+    Predict,
+    /// Focal and pose update (4.5).
+    Update,
 }
 
-fn push_box<T: Real + IntoDumpData>(d: &mut Dump, name: Name, b: &BBox<T>) {
-    d.push(&name.to_string(), &[4], b.to_array().to_vec());
+impl Step {
+    /// Lower-case name, as written in errors and the dump metadata.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Step::Crop => "crop",
+            Step::Render => "render",
+            Step::Predict => "predict",
+            Step::Update => "update",
+        }
+    }
+}
+
+impl StageKind {
+    /// `"coarse"` or `"refiner"`.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            StageKind::Coarse => "coarse",
+            StageKind::Refiner => "refiner",
+        }
+    }
+}
+
+/// A run that stopped at an iteration: the error, where it happened and the
+/// dump of everything computed before (docs/spec.md 9, "incomplete dumps").
+#[derive(Debug)]
+pub struct RunFailure {
+    /// What failed.
+    pub error: Error,
+    /// 1-based iteration number over the whole run (0: before the loop).
+    pub iteration: usize,
+    /// Total iterations the run was configured for.
+    pub iterations: usize,
+    /// Coarse or refiner (`None` before the loop).
+    pub stage: Option<StageKind>,
+    /// The step of the iteration that failed (`None` before the loop).
+    pub step: Option<Step>,
+    /// The tensors up to the failure (those of the failing iteration that
+    /// were computed included); its metadata has `incomplete` =
+    /// `{"iteration", "iterations", "stage", "step", "error"}`.
+    pub dump: Dump,
+}
+
+impl RunFailure {
+    /// The error with the place of the failure in its message: `invalid
+    /// iteration 2 of 16 (refiner, update): <error>`.
+    pub fn located_error(&self) -> Error {
+        match (self.stage, self.step) {
+            (Some(stage), Some(step)) => Error::invalid(
+                format!(
+                    "iteration {} of {} ({}, {})",
+                    self.iteration,
+                    self.iterations,
+                    stage.as_str(),
+                    step.as_str()
+                ),
+                self.error.to_string(),
+            ),
+            _ => Error::invalid("initialisation (SPEC 4.1)", self.error.to_string()),
+        }
+    }
 }
 
 /// The crop stage of one iteration (docs/spec.md 4.2-4.3): projected
@@ -122,7 +215,12 @@ pub struct Pipeline<T> {
     /// Points used by the initialisation (release: all mesh points).
     pub init_points: Vec<Vec3<T>>,
     pub renderer: Arc<Renderer>,
+    /// What the dump holds per iteration (when [`Pipeline::keep_dump`]).
     pub dump_level: DumpLevel,
+    /// Record the iterations' tensors (default true). False: the result's
+    /// dump holds only the metadata, `init/*` and `final/*`, and the loop
+    /// keeps no per-iteration tensors (memory independent of the count).
+    pub keep_dump: bool,
 }
 
 impl<T: Real + IntoDumpData> Pipeline<T> {
@@ -161,6 +259,7 @@ impl<T: Real + IntoDumpData> Pipeline<T> {
             init_points: verts,
             renderer,
             dump_level: DumpLevel::Images,
+            keep_dump: true,
         })
     }
 
@@ -186,21 +285,52 @@ impl<T: Real + IntoDumpData> Pipeline<T> {
         obs: &Observation<T>,
         predictor: &mut dyn Predictor<T>,
     ) -> Result<RunResult<T>> {
+        self.run_partial(obs, predictor).map_err(|f| f.error)
+    }
+
+    /// [`Pipeline::run`], but a failure keeps the dump of the iterations
+    /// done so far and says where it happened ([`RunFailure`]).
+    pub fn run_partial(
+        &self,
+        obs: &Observation<T>,
+        predictor: &mut dyn Predictor<T>,
+    ) -> std::result::Result<RunResult<T>, Box<RunFailure>> {
+        let before_loop = |error: Error| {
+            let mut dump = Dump::new();
+            self.meta(&mut dump);
+            Box::new(RunFailure {
+                error,
+                iteration: 0,
+                iterations: self.iterations(),
+                stage: None,
+                step: None,
+                dump,
+            })
+        };
         let (h, w) = obs.size();
         if (h, w) != self.geometry.image_size || obs.image.shape()[0] != 3 {
-            return Err(Error::shape(
+            return Err(before_loop(Error::shape(
                 "observed image",
                 format!(
                     "3 x {} x {}",
                     self.geometry.image_size.0, self.geometry.image_size.1
                 ),
                 format!("{:?}", obs.image.shape()),
-            ));
+            )));
         }
-        obs.image.ensure_finite("observed image")?;
+        obs.image
+            .ensure_finite("observed image")
+            .map_err(before_loop)?;
         let cfg = &self.geometry.config;
-        let (pose0, k0) = initial_theta(cfg, &obs.bbox, &obs.k, (h, w), &self.init_points)?;
-        self.run_from(obs, pose0, k0, predictor)
+        let (pose0, k0) = initial_theta(cfg, &obs.bbox, &obs.k, (h, w), &self.init_points)
+            .map_err(before_loop)?;
+        self.run_from_partial(obs, pose0, k0, predictor)
+    }
+
+    /// Total iterations (coarse + refiner) of the configuration.
+    pub fn iterations(&self) -> usize {
+        let cfg = &self.geometry.config;
+        cfg.n_coarse + cfg.n_refiner
     }
 
     /// Run from a given `theta^0`.
@@ -211,16 +341,32 @@ impl<T: Real + IntoDumpData> Pipeline<T> {
         k0: Intrinsics<T>,
         predictor: &mut dyn Predictor<T>,
     ) -> Result<RunResult<T>> {
+        self.run_from_partial(obs, pose0, k0, predictor)
+            .map_err(|f| f.error)
+    }
+
+    /// [`Pipeline::run_from`] keeping the partial dump on failure.
+    pub fn run_from_partial(
+        &self,
+        obs: &Observation<T>,
+        pose0: Pose<T>,
+        k0: Intrinsics<T>,
+        predictor: &mut dyn Predictor<T>,
+    ) -> std::result::Result<RunResult<T>, Box<RunFailure>> {
         let cfg = &self.geometry.config;
+        let total = self.iterations();
         let mut d = Dump::new();
         self.meta(&mut d);
-        push_pose(&mut d, Name::InitTco, &pose0);
-        push_k(&mut d, Name::InitK, &k0);
+        {
+            let mut sink = Sink(Some(&mut d));
+            sink.pose(Name::InitTco, &pose0);
+            sink.k(Name::InitK, &k0);
+        }
         let mut pose = pose0;
         let mut k = k0;
         let mut k_coarse: Option<Intrinsics<T>> = None;
-        let mut records = Vec::new();
-        for it in 0..cfg.n_coarse + cfg.n_refiner {
+        let mut records = Vec::with_capacity(if self.keep_dump { total } else { 0 });
+        for it in 0..total {
             let stage = if it < cfg.n_coarse {
                 StageKind::Coarse
             } else {
@@ -231,16 +377,44 @@ impl<T: Real + IntoDumpData> Pipeline<T> {
                 (FocalPropagation::CoarseOnly, StageKind::Refiner, Some(kc)) => kc,
                 _ => k,
             };
-            let rec = self.iteration(obs, it + 1, stage, pose, k_in, predictor, &mut d)?;
+            let sink = Sink(if self.keep_dump { Some(&mut d) } else { None });
+            let rec = match self.iteration(obs, it + 1, stage, pose, k_in, predictor, sink) {
+                Ok(rec) => rec,
+                Err((step, error)) => {
+                    d.meta.insert(
+                        "incomplete".into(),
+                        serde_json::json!({
+                            "iteration": it + 1,
+                            "iterations": total,
+                            "stage": stage.as_str(),
+                            "step": step.as_str(),
+                            "error": error.to_string(),
+                        }),
+                    );
+                    return Err(Box::new(RunFailure {
+                        error,
+                        iteration: it + 1,
+                        iterations: total,
+                        stage: Some(stage),
+                        step: Some(step),
+                        dump: d,
+                    }));
+                }
+            };
             if stage == StageKind::Coarse {
                 k_coarse = Some(rec.k_out);
             }
             pose = rec.pose_out;
             k = rec.k_out;
-            records.push(rec);
+            if self.keep_dump {
+                records.push(rec);
+            }
         }
-        push_pose(&mut d, Name::FinalTco, &pose);
-        push_k(&mut d, Name::FinalK, &k);
+        {
+            let mut sink = Sink(Some(&mut d));
+            sink.pose(Name::FinalTco, &pose);
+            sink.k(Name::FinalK, &k);
+        }
         Ok(RunResult {
             init_pose: pose0,
             init_k: k0,
@@ -293,7 +467,8 @@ impl<T: Real + IntoDumpData> Pipeline<T> {
         })
     }
 
-    /// One iteration: crop, render, predict, update; its tensors go to `d`.
+    /// One iteration: crop, render, predict, update; its tensors go to
+    /// `sink`. An error comes with the step that failed.
     #[allow(clippy::too_many_arguments)]
     fn iteration(
         &self,
@@ -303,56 +478,64 @@ impl<T: Real + IntoDumpData> Pipeline<T> {
         pose: Pose<T>,
         k_in: Intrinsics<T>,
         predictor: &mut dyn Predictor<T>,
-        d: &mut Dump,
-    ) -> Result<IterationRecord<T>> {
+        mut d: Sink<'_>,
+    ) -> std::result::Result<IterationRecord<T>, (Step, Error)> {
         let cfg = &self.geometry.config;
         let (net_h, net_w) = (cfg.net_h, cfg.net_w);
         let n = |t: IterTensor| Name::Iter(index, t);
-        push_pose(d, n(IterTensor::TcoIn), &pose);
-        push_k(d, n(IterTensor::KIn), &k_in);
-        let c = self.crop_stage(obs, &k_in, &pose)?;
+        d.pose(n(IterTensor::TcoIn), &pose);
+        d.k(n(IterTensor::KIn), &k_in);
+        let c = self
+            .crop_stage(obs, &k_in, &pose)
+            .map_err(|e| (Step::Crop, e))?;
         d.push(
             &iter_name(index, IterTensor::PointsUv),
             &[c.points_uv.len(), 2],
-            c.points_uv.iter().flatten().copied().collect(),
+            || c.points_uv.iter().flatten().copied().collect(),
         );
-        push_box(d, n(IterTensor::BoxRender), &c.crop_box.render_box);
-        push_box(d, n(IterTensor::BoxCrop), &c.crop_box.crop_box);
-        push_k(d, n(IterTensor::KCropIn), &c.k_crop);
-        let render = self.render_stage(&c.k_crop, &pose)?;
+        d.bbox(n(IterTensor::BoxRender), &c.crop_box.render_box);
+        d.bbox(n(IterTensor::BoxCrop), &c.crop_box.crop_box);
+        d.k(n(IterTensor::KCropIn), &c.k_crop);
+        let render = self
+            .render_stage(&c.k_crop, &pose)
+            .map_err(|e| (Step::Render, e))?;
         let render_chw = render.rgb_chw::<T>();
         let mut input = Vec::with_capacity(6 * net_h * net_w);
         input.extend_from_slice(c.crop.data());
         input.extend_from_slice(render_chw.data());
-        let net_input = Tensor::from_vec(&[1, 6, net_h, net_w], input)?;
+        let net_input =
+            Tensor::from_vec(&[1, 6, net_h, net_w], input).map_err(|e| (Step::Render, e))?;
         if self.dump_level >= DumpLevel::Images {
-            d.push_tensor(&iter_name(index, IterTensor::Crop), &c.crop);
+            d.push(&iter_name(index, IterTensor::Crop), c.crop.shape(), || {
+                c.crop.data().to_vec()
+            });
             d.push(
                 &iter_name(index, IterTensor::Render),
                 &[3, net_h, net_w],
-                render.rgb_planes(),
+                || render.rgb_planes(),
             );
         }
         if self.dump_level >= DumpLevel::Full {
             d.push(
                 &iter_name(index, IterTensor::NetInput),
                 &[6, net_h, net_w],
-                net_input.data().to_vec(),
+                || net_input.data().to_vec(),
             );
         }
-        let taps = self.dump_level >= DumpLevel::Full;
-        let pred = predictor.predict(
-            &self.geometry,
-            &IterationInput {
-                stage,
-                index,
-                net_input: &net_input,
-                pose: &pose,
-                k_in: &k_in,
-                taps,
-            },
-        )?;
-        crate::base::error::ensure_finite(&iter_name(index, IterTensor::Outputs), &pred.outputs)?;
+        let taps = d.on() && self.dump_level >= DumpLevel::Full;
+        let pred = predictor
+            .predict(
+                &self.geometry,
+                &IterationInput {
+                    stage,
+                    index,
+                    net_input: &net_input,
+                    pose: &pose,
+                    k_in: &k_in,
+                    taps,
+                },
+            )
+            .map_err(|e| (Step::Predict, e))?;
         if taps {
             for (name, t) in &pred.taps {
                 // Batch of one: the dump drops the batch dimension.
@@ -367,27 +550,35 @@ impl<T: Real + IntoDumpData> Pipeline<T> {
                     Some(l) => iter_name(index, IterTensor::Layer(l)),
                     None => format!("iter{index:02}/net/{name}"),
                 };
-                d.push(&key, &shape, t.data().to_vec());
+                d.push(&key, &shape, || t.data().to_vec());
             }
         }
         if let Some(f) = &pred.features {
-            d.push_tensor(&iter_name(index, IterTensor::Features), f);
+            d.push(&iter_name(index, IterTensor::Features), f.shape(), || {
+                f.data().to_vec()
+            });
         }
-        d.push(
-            &iter_name(index, IterTensor::Outputs),
-            &[10],
-            pred.outputs.to_vec(),
-        );
+        // The outputs go to the dump before they are checked: a non-finite
+        // output is then visible in the partial dump.
+        d.push(&iter_name(index, IterTensor::Outputs), &[10], || {
+            pred.outputs.to_vec()
+        });
+        crate::base::error::ensure_finite(&iter_name(index, IterTensor::Outputs), &pred.outputs)
+            .map_err(|e| (Step::Predict, e))?;
         // Update (docs/spec.md 4.5): focal first, then the pose with the
         // crop intrinsics of the updated K.
-        let out = NetOutput::from_array(pred.outputs);
-        let k_out = update_focal(&k_in, out.vf)?;
-        push_k(d, n(IterTensor::KOut), &k_out);
-        let (cb_out, k_crop_out) = self.geometry.crop(&k_out, &pose)?;
-        push_box(d, n(IterTensor::BoxCropOut), &cb_out.crop_box);
-        push_k(d, n(IterTensor::KCropOut), &k_crop_out);
-        let pose_out = update_pose(&pose, &out, &k_crop_out)?;
-        push_pose(d, n(IterTensor::TcoOut), &pose_out);
+        let update = |d: &mut Sink<'_>| -> Result<(Intrinsics<T>, Intrinsics<T>, Pose<T>)> {
+            let out = NetOutput::from_array(pred.outputs);
+            let k_out = update_focal(&k_in, out.vf)?;
+            d.k(n(IterTensor::KOut), &k_out);
+            let (cb_out, k_crop_out) = self.geometry.crop(&k_out, &pose)?;
+            d.bbox(n(IterTensor::BoxCropOut), &cb_out.crop_box);
+            d.k(n(IterTensor::KCropOut), &k_crop_out);
+            let pose_out = update_pose(&pose, &out, &k_crop_out)?;
+            d.pose(n(IterTensor::TcoOut), &pose_out);
+            Ok((k_out, k_crop_out, pose_out))
+        };
+        let (k_out, k_crop_out, pose_out) = update(&mut d).map_err(|e| (Step::Update, e))?;
         Ok(IterationRecord {
             stage,
             pose_in: pose,

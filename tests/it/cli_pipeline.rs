@@ -87,7 +87,10 @@ fn run_with_oracle_writes_dump_overlay_and_json() {
     let before = std::fs::read(&dump).unwrap();
     let (code, _, stderr) = out(bin().args(&a));
     assert_eq!(code, 2);
-    assert!(stderr.contains("already exists"), "{stderr}");
+    assert!(
+        stderr.contains("exists") && stderr.contains("--force"),
+        "{stderr}"
+    );
     assert_eq!(std::fs::read(&dump).unwrap(), before);
     // compare: identical -> 0; the demo golden is another run -> 1; garbage -> 2.
     let (code, stdout, _) =

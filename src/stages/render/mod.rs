@@ -74,6 +74,19 @@ pub const MAX_SUPERSAMPLE: usize = 16;
 /// every product far from overflow, so the exact edge signs hold).
 pub const MAX_COORD: f64 = 1e15;
 
+/// Largest accepted `max |R R^T - I|` of a render pose (docs/spec.md 4.4).
+///
+/// The loop multiplies rotations in the working precision without
+/// re-orthonormalising, as the released code does, and renders the matrix it
+/// has. In float32 each update `R' = dR R` adds about `1e-8` (at most a few
+/// ulp of 2^-24) to `|R R^T - I|`; over [`crate::base::limits::Limits`]'
+/// default `max_iterations` (10 000) that stays below `1e-4` even when the
+/// drift adds up linearly. `1e-3` leaves a factor 10 on top and still
+/// rejects anything that is not close to a rotation (`2 I` gives 3, a 0.1 %
+/// scale 2e-3); `det R <= 0` (a reflection) is always rejected. Poses given
+/// on the command line are checked more strictly (1e-5) by the CLI.
+pub const ROTATION_TOLERANCE: f64 = 1e-3;
+
 /// What to render.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RenderParams {
@@ -83,7 +96,8 @@ pub struct RenderParams {
     pub width: usize,
     /// Intrinsics (`1e-6 <= fx, fy <= 1e12`, `|cx|, |cy| <= 1e12`).
     pub k: Intrinsics<f64>,
-    /// `TCO`, object to camera; `R` must be a rotation (to 1e-6).
+    /// `TCO`, object to camera; `R` must be a rotation to
+    /// [`ROTATION_TOLERANCE`] with `det R > 0`.
     pub pose: Pose<f64>,
     /// Pixel offset `o = (ox, oy)`: pixel `(r, c)` samples `(c + ox, r + oy)`
     /// (`|o| <= 1e6`).
@@ -156,7 +170,7 @@ impl RenderParams {
             }
         }
         let det = crate::base::geometry::det(r);
-        if err > 1e-6 || det <= 0.0 {
+        if !(err <= ROTATION_TOLERANCE) || det <= 0.0 {
             return Err(Error::invalid(
                 "render pose TCO",
                 format!("R is not a rotation (|R R^T - I| = {err:e}, det = {det})"),
