@@ -627,31 +627,61 @@ fn check_replay_inputs(
     Ok(())
 }
 
-/// The oracle's target K must be reachable: the loop only scales fx and fy
-/// together and never moves the principal point.
-fn check_oracle_k(k_target: &Intrinsics<f64>, k0: &Intrinsics<f64>) -> Result<()> {
-    let rel = |a: f64, b: f64| (a - b).abs() / a.abs().max(b.abs()).max(1.0);
-    if rel(k_target.fy / k_target.fx, k0.fy / k0.fx) > 1e-6 {
+/// The oracle's target K must be reachable: the loop scales fx and fy
+/// together and never moves the principal point (paper profile: the
+/// processed image's centre; release: `--K`'s). Compared in the input
+/// frame: a principal point more than 1 % of the image size away, or an
+/// fy/fx more than 1 % off, is an error; smaller differences (the release
+/// preprocessing's rounding moves the centre by up to a pixel and changes
+/// fy/fx by a fraction of a percent) are a warning: the oracle reaches the
+/// target pose and fx, and the final K keeps the run's principal point and
+/// fy/fx.
+fn check_oracle_k(
+    k_target: &Intrinsics<f64>,
+    k0_input: &Intrinsics<f64>,
+    input_hw: (usize, usize),
+) -> Result<()> {
+    let size = input_hw.0.max(input_hw.1) as f64;
+    let ratio = |k: &Intrinsics<f64>| k.fy / k.fx;
+    let dr = (ratio(k_target) / ratio(k0_input) - 1.0).abs();
+    let dc = (k_target.cx - k0_input.cx)
+        .abs()
+        .max((k_target.cy - k0_input.cy).abs());
+    if dr > 0.01 {
         return Err(Error::invalid(
             "--oracle-K",
             format!(
-                "fy/fx = {} differs from the run's {} (fx, fy are scaled together: the oracle \
-                 cannot reach it)",
-                k_target.fy / k_target.fx,
-                k0.fy / k0.fx
+                "fy/fx = {} differs from the run's {} by more than 1 % (fx and fy are scaled \
+                 together: the oracle cannot reach it)",
+                ratio(k_target),
+                ratio(k0_input)
             ),
         ));
     }
-    if (k_target.cx - k0.cx).abs() > 1e-3 || (k_target.cy - k0.cy).abs() > 1e-3 {
+    if dc > 0.01 * size {
         return Err(Error::invalid(
             "--oracle-K",
             format!(
-                "principal point ({}, {}) differs from the run's ({}, {}) (processed frame), \
-                 which the loop never changes (paper profile: the image centre; release: --K's): \
-                 the oracle cannot reach it",
-                k_target.cx, k_target.cy, k0.cx, k0.cy
+                "principal point ({}, {}) is {dc:.3} px from the run's ({:.3}, {:.3}), which the \
+                 loop never changes (paper profile: the image centre; release: --K's): the \
+                 oracle cannot reach it",
+                k_target.cx, k_target.cy, k0_input.cx, k0_input.cy
             ),
         ));
+    }
+    if dr > 1e-9 || dc > 1e-6 {
+        eprintln!(
+            "warning: --oracle-K ({}, {}, {}, {}) is not reachable exactly: the loop keeps its \
+             principal point ({:.4}, {:.4}) and fy/fx = {:.6} (input frame); the oracle reaches \
+             the target pose and fx",
+            k_target.fx,
+            k_target.fy,
+            k_target.cx,
+            k_target.cy,
+            k0_input.cx,
+            k0_input.cy,
+            ratio(k0_input)
+        );
     }
     Ok(())
 }
@@ -707,10 +737,11 @@ fn run_typed<T: Real + IntoDumpData>(args: &RunArgs, prep: Prepared) -> Result<i
     };
     let mut predictor: Box<dyn Predictor<T>> = if let Some(p) = &args.oracle_pose {
         let target_pose = parse_pose("--oracle-pose", p)?;
-        let target_k = match &args.oracle_k {
-            Some(s) => map.k(&parse_k("--oracle-K", s)?),
+        let target_k_input = match &args.oracle_k {
+            Some(s) => parse_k("--oracle-K", s)?,
             None => return Err(Error::invalid("--oracle-K", "required with --oracle-pose")),
         };
+        let target_k = map.k(&target_k_input);
         let (_, k0) = crate::stages::init::initial_theta::<T>(
             &cfg,
             &obs.bbox,
@@ -718,7 +749,7 @@ fn run_typed<T: Real + IntoDumpData>(args: &RunArgs, prep: Prepared) -> Result<i
             (picture.height, picture.width),
             &pipe.init_points,
         )?;
-        check_oracle_k(&target_k, &k0.cast())?;
+        check_oracle_k(&target_k_input, &map.k_inv(&k0.cast()), map.input_hw)?;
         Box::new(OraclePredictor {
             target_pose: target_pose.cast(),
             target_k: target_k.cast(),
@@ -766,13 +797,12 @@ fn run_typed<T: Real + IntoDumpData>(args: &RunArgs, prep: Prepared) -> Result<i
                 dump.write(d)?;
                 if let Error::Invalid { detail, .. } = &mut e {
                     detail.push_str(&format!(
-                        " (the dump of the {} iteration(s) before it, marked incomplete, is in {})",
-                        failure.iteration.saturating_sub(1),
+                        " (the dump of the run up to this failure, marked incomplete, is in {})",
                         d.display()
                     ));
                 }
             } else if let Error::Invalid { detail, .. } = &mut e {
-                detail.push_str(" (give --dump FILE to keep the iterations before it)");
+                detail.push_str(" (give --dump FILE to keep the run up to the failure)");
             }
             return Err(e);
         }

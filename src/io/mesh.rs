@@ -6,7 +6,7 @@
 //! Positions and UVs are parsed by `tobj` as `f32` and widened exactly to
 //! `f64`; every later stage works on these `f64` values.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 use crate::base::limits::Limits;
@@ -84,7 +84,10 @@ pub struct Mesh {
 #[derive(Debug, Clone, PartialEq)]
 pub struct LoadOptions {
     /// A missing or undecodable `map_Kd` texture falls back to the material's
-    /// `Kd` (a warning is printed to stderr) instead of being an error.
+    /// `Kd`, and a missing MTL file leaves its materials undefined (their
+    /// triangles render white, SPEC 4.4), each with one warning on stderr
+    /// naming the file, instead of being an error (PyBullet and trimesh load
+    /// such meshes). Resource limits are errors either way.
     pub texture_fallback_to_kd: bool,
     /// Largest accepted triangle count (after triangulation).
     pub max_triangles: usize,
@@ -106,8 +109,10 @@ impl Default for LoadOptions {
 }
 
 impl Mesh {
-    /// Load an OBJ file (and its MTL and `map_Kd` textures, resolved relative
-    /// to the OBJ's directory) with `tobj` (triangulate, single index).
+    /// Load an OBJ file (and its MTL files, resolved relative to the OBJ's
+    /// directory, and their `map_Kd` textures, resolved relative to the
+    /// directory of the MTL file that names them) with `tobj` (triangulate,
+    /// single index).
     ///
     /// Errors: unreadable or malformed OBJ/MTL ([`Error::Format`] naming the
     /// file), missing texture (unless `opts.texture_fallback_to_kd`), NaN or
@@ -125,14 +130,16 @@ impl Mesh {
         let obj = read_file_bounded_by(path, max_bytes)?;
         let dir = path.parent().map(Path::to_path_buf).unwrap_or_default();
         let read_mtl = |p: &Path| read_file_bounded_by(&dir.join(p), max_bytes);
-        let read_tex = |t: &str| load_texture(&dir.join(t), opts.max_texture_pixels);
+        let read_tex = |t: &Path| load_texture(&dir.join(t), opts.max_texture_pixels);
         Self::load_obj_with(&obj, &name, opts, &read_mtl, &read_tex)
     }
 
     /// [`Mesh::load_obj`] from bytes in memory (the fuzzing entry point):
     /// `mtls` maps `mtllib` names to MTL bytes and `textures` maps `map_Kd`
-    /// names to encoded PNG/JPEG bytes; a name not listed is a missing file.
-    /// `source` names the OBJ in errors.
+    /// paths to encoded PNG/JPEG bytes (the `map_Kd` name joined to the
+    /// folder of its `mtllib` name, as [`Mesh::load_obj`] resolves it; for an
+    /// MTL beside the OBJ simply the `map_Kd` name); a name not listed is a
+    /// missing file. `source` names the OBJ in errors.
     pub fn load_obj_from_bytes(
         obj: &[u8],
         mtls: &[(&str, &[u8])],
@@ -150,13 +157,14 @@ impl Mesh {
                 .map(|(_, b)| b.to_vec())
                 .ok_or_else(|| Error::io(p, missing("MTL file")))
         };
-        let read_tex = |t: &str| -> Result<Texture> {
+        let read_tex = |p: &Path| -> Result<Texture> {
+            let t = p.to_string_lossy();
             let b = textures
                 .iter()
                 .find(|(n, _)| *n == t)
                 .map(|(_, b)| *b)
-                .ok_or_else(|| Error::io(Path::new(t), missing("texture")))?;
-            decode_texture(b, t, opts.max_texture_pixels)
+                .ok_or_else(|| Error::io(p, missing("texture")))?;
+            decode_texture(b, &t, opts.max_texture_pixels)
         };
         Self::load_obj_with(obj, source, opts, &read_mtl, &read_tex)
     }
@@ -166,7 +174,7 @@ impl Mesh {
         name: &str,
         opts: &LoadOptions,
         read_mtl: &dyn Fn(&Path) -> Result<Vec<u8>>,
-        read_tex: &dyn Fn(&str) -> Result<Texture>,
+        read_tex: &dyn Fn(&Path) -> Result<Texture>,
     ) -> Result<Mesh> {
         let topts = tobj::LoadOptions {
             triangulate: true,
@@ -177,9 +185,32 @@ impl Mesh {
         };
         // tobj's material loader can only answer a tobj error: keep ours.
         let mtl_error: std::cell::RefCell<Option<Error>> = std::cell::RefCell::new(None);
+        // The folder of the MTL file each loaded material came from (tobj
+        // appends every MTL's materials in `mtllib` order).
+        let mtl_dirs: std::cell::RefCell<Vec<PathBuf>> = std::cell::RefCell::new(Vec::new());
         let loader = |p: &Path| -> tobj::MTLLoadResult {
             match read_mtl(p).and_then(|b| check_mtl(&b, p).map(|()| b)) {
-                Ok(b) => tobj::load_mtl_buf(&mut std::io::Cursor::new(b)),
+                Ok(b) => {
+                    let r = tobj::load_mtl_buf(&mut std::io::Cursor::new(b));
+                    if let Ok((m, _)) = &r {
+                        let folder = p.parent().map(Path::to_path_buf).unwrap_or_default();
+                        mtl_dirs
+                            .borrow_mut()
+                            .extend(std::iter::repeat_n(folder, m.len()));
+                    }
+                    r
+                }
+                Err(Error::Io { path, source })
+                    if opts.texture_fallback_to_kd
+                        && source.kind() == std::io::ErrorKind::NotFound =>
+                {
+                    eprintln!(
+                        "warning: {name}: MTL file {} not found ({source}); its materials \
+                         render with the default colour (white)",
+                        path.display()
+                    );
+                    Ok((Vec::new(), Default::default()))
+                }
                 Err(e) => {
                     *mtl_error.borrow_mut() = Some(e);
                     Err(tobj::LoadError::OpenFileFailed)
@@ -200,9 +231,10 @@ impl Mesh {
                 format!("cannot load the MTL file(s) it references: {e}"),
             ),
         })?;
+        let mtl_dirs = mtl_dirs.into_inner();
 
         let mut materials = Vec::with_capacity(mats.len());
-        for m in &mats {
+        for (i, m) in mats.iter().enumerate() {
             let kd = m.diffuse.map(|c| c.map(|x| x as f64));
             let mut texture = None;
             if let Some(tex) = m
@@ -210,7 +242,11 @@ impl Mesh {
                 .as_deref()
                 .filter(|s| !s.trim().is_empty())
             {
-                match read_tex(tex.trim()) {
+                let rel = match mtl_dirs.get(i) {
+                    Some(folder) => folder.join(tex.trim()),
+                    None => PathBuf::from(tex.trim()),
+                };
+                match read_tex(&rel) {
                     Ok(t) => texture = Some(Arc::new(t)),
                     Err(e) => {
                         if opts.texture_fallback_to_kd && !matches!(e, Error::Limit { .. }) {

@@ -365,7 +365,7 @@ impl<T: Real + IntoDumpData> Pipeline<T> {
         let mut pose = pose0;
         let mut k = k0;
         let mut k_coarse: Option<Intrinsics<T>> = None;
-        let mut records = Vec::with_capacity(if self.keep_dump { total } else { 0 });
+        let mut records = Vec::with_capacity(total);
         for it in 0..total {
             let stage = if it < cfg.n_coarse {
                 StageKind::Coarse
@@ -406,9 +406,8 @@ impl<T: Real + IntoDumpData> Pipeline<T> {
             }
             pose = rec.pose_out;
             k = rec.k_out;
-            if self.keep_dump {
-                records.push(rec);
-            }
+            // A record is ~100 numbers: kept for every run.
+            records.push(rec);
         }
         {
             let mut sink = Sink(Some(&mut d));
@@ -576,6 +575,18 @@ impl<T: Real + IntoDumpData> Pipeline<T> {
             d.k(n(IterTensor::KCropOut), &k_crop_out);
             let pose_out = update_pose(&pose, &out, &k_crop_out)?;
             d.pose(n(IterTensor::TcoOut), &pose_out);
+            // The next crop would fail on it, and after the last iteration
+            // it would be printed as the estimate: stop here.
+            if !(pose_out.t[2] > T::zero()) {
+                return Err(Error::invalid(
+                    "pose update",
+                    format!(
+                        "TCO_out has depth z = {} (vz = {}): the predicted update puts the \
+                         object behind the camera",
+                        pose_out.t[2], out.v[2]
+                    ),
+                ));
+            }
             Ok((k_out, k_crop_out, pose_out))
         };
         let (k_out, k_crop_out, pose_out) = update(&mut d).map_err(|e| (Step::Update, e))?;
