@@ -74,18 +74,20 @@ pub const MAX_SUPERSAMPLE: usize = 16;
 /// every product far from overflow, so the exact edge signs hold).
 pub const MAX_COORD: f64 = 1e15;
 
-/// Largest accepted `max |R R^T - I|` of a render pose (docs/spec.md 4.4).
+/// Largest accepted `max |R R^T - I|` of a render pose (docs/spec.md 4.4,
+/// "Rotation drift").
 ///
 /// The loop multiplies rotations in the working precision without
 /// re-orthonormalising, as the released code does, and renders the matrix it
-/// has. In float32 each update `R' = dR R` adds about `1e-8` (at most a few
-/// ulp of 2^-24) to `|R R^T - I|`; over [`crate::base::limits::Limits`]'
-/// default `max_iterations` (10 000) that stays below `1e-4` even when the
-/// drift adds up linearly. `1e-3` leaves a factor 10 on top and still
-/// rejects anything that is not close to a rotation (`2 I` gives 3, a 0.1 %
-/// scale 2e-3); `det R <= 0` (a reflection) is always rejected. Poses given
-/// on the command line are checked more strictly (1e-5) by the CLI.
-pub const ROTATION_TOLERANCE: f64 = 1e-3;
+/// has. In float32 each update `R' = dR R` adds a few ulp of 2^-24 to
+/// `|R R^T - I|`: about 1e-8 for refiner steps near the identity, 2.7e-7
+/// measured for a 0.37 rad step every iteration. Linearly extrapolated over
+/// the default `max_iterations` (10 000, [`crate::base::limits::Limits`])
+/// that is below 3e-3; `1e-2` leaves a factor 3 on top and still rejects
+/// what is not close to a rotation (`2 I` gives 3, a 1 % scale 2e-2);
+/// `det R <= 0` (a reflection) is always rejected. Poses given on the
+/// command line are checked more strictly (1e-5) by `run`.
+pub const ROTATION_TOLERANCE: f64 = 1e-2;
 
 /// What to render.
 #[derive(Debug, Clone, Copy, PartialEq)]
