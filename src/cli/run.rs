@@ -566,7 +566,12 @@ fn replay_source(path: &Path, args: &RunArgs) -> Result<ReplaySource> {
             ));
         }
     }
-    let dtype_f64 = match dump.meta.get("dtype").and_then(Value::as_str) {
+    let dtype = dump
+        .meta
+        .get("dtype")
+        .and_then(Value::as_str)
+        .map(str::to_ascii_lowercase);
+    let dtype_f64 = match dtype.as_deref() {
         Some("f64") => true,
         Some("f32") | None => false,
         Some(other) => {

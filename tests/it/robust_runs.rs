@@ -354,7 +354,7 @@ fn spin_dump(
         .insert("profile".into(), serde_json::to_value(cfg.profile).unwrap());
     d.meta
         .insert("config".into(), serde_json::to_value(&cfg).unwrap());
-    d.meta.insert("dtype".into(), Value::String("f32".into()));
+    d.meta.insert("dtype".into(), Value::String("F32".into()));
     for i in 1..=iterations {
         let mut o = spin_outputs().map(|x| x as f32);
         if bad_from.is_some_and(|b| i >= b) {
@@ -441,4 +441,437 @@ fn item1_a_failing_run_writes_the_partial_dump_and_names_iteration_and_step() {
     let (code, _, err) = run(&a[..a.len() - 2]);
     assert_eq!(code, 2);
     assert!(err.contains("--dump"), "{err}");
+}
+
+// ---------------------------------------------------------------------
+// 2. Meshes as they ship.
+// ---------------------------------------------------------------------
+
+#[test]
+fn item2_missing_mtl_is_an_error_naming_it_and_loads_with_texture_fallback() {
+    let c = case("torus");
+    let mut a = c.oracle_args();
+    a.retain(|x| x != "--texture-fallback");
+    let (code, _, err) = run(&a);
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("gone.mtl"), "{err}");
+    // With --texture-fallback: one warning naming the file, then the run
+    // (the convergence test checks the result).
+    let (code, _, err) = run(&c.oracle_args());
+    assert_eq!(code, 0, "{err}");
+    assert_eq!(err.matches("gone.mtl").count(), 1, "{err}");
+    assert!(err.contains("warning") && err.contains("white"), "{err}");
+}
+
+#[test]
+fn item2_map_kd_with_a_parent_folder_resolves_from_the_mtl_folder() {
+    // crate.obj: `mtllib materials/crate.mtl`, whose `map_Kd
+    // ../textures/crate.png` is quad_crate/textures/crate.png.
+    let m = Mesh::load_obj(
+        &root().join("golden/meshes/quad_crate/crate.obj"),
+        &LoadOptions::default(),
+    )
+    .unwrap();
+    assert_eq!(m.materials.len(), 1);
+    let t = m.materials[0].texture.as_ref().expect("texture loaded");
+    let png = image::open(root().join("golden/meshes/quad_crate/textures/crate.png"))
+        .unwrap()
+        .to_rgb8();
+    assert_eq!((t.width as u32, t.height as u32), png.dimensions());
+    // Quads are triangulated: 6 faces x 16 quads x 2 triangles.
+    assert_eq!(m.triangles.len(), 6 * 16 * 2);
+}
+
+// ---------------------------------------------------------------------
+// 3. One frame policy.
+// ---------------------------------------------------------------------
+
+#[test]
+fn item3_json_reports_k_in_the_input_frame_and_the_processed_one_separately() {
+    let c = case("chair");
+    let mut a = c.oracle_args();
+    a.extend(s(&["--profile", "release", "--iterations", "2"]));
+    let (code, out, err) = run(&a);
+    assert_eq!(code, 0, "{err}");
+    let v: Value = serde_json::from_str(&out).unwrap();
+    // The image is 400x300; Pix3D runs at 640x640 (SPEC 6): the true focal
+    // 520 in the input frame is 520 * 640 / 400 = 832 in the processed one.
+    assert_eq!(v["frames"]["input_hw"], serde_json::json!([300, 400]));
+    assert_eq!(v["frames"]["processed_hw"], serde_json::json!([640, 640]));
+    let k = matrix(&v["K"]);
+    assert!((k[0][0] - 520.0).abs() < 1e-3, "{k:?}");
+    assert!(
+        (k[0][2] - 200.0).abs() < 1e-3 && (k[1][2] - 150.0).abs() < 1e-3,
+        "{k:?}"
+    );
+    let kp = matrix(&v["K_processed"]);
+    assert!((kp[0][0] - 832.0).abs() < 1e-2, "{kp:?}");
+    assert!((v["f_processed"].as_f64().unwrap() - 832.0).abs() < 1e-2);
+}
+
+fn edges(mask: &[bool], w: usize, h: usize) -> Vec<(usize, usize)> {
+    let mut e = Vec::new();
+    for r in 0..h {
+        for col in 0..w {
+            let i = r * w + col;
+            if mask[i]
+                && (r == 0
+                    || col == 0
+                    || r + 1 == h
+                    || col + 1 == w
+                    || !mask[i - 1]
+                    || !mask[i + 1]
+                    || !mask[i - w]
+                    || !mask[i + w])
+            {
+                e.push((r, col));
+            }
+        }
+    }
+    e
+}
+
+#[test]
+fn item3_overlay_draws_the_ground_truth_where_pybullet_sees_the_object() {
+    let dir = tmpdir("overlay");
+    let c = case("chair");
+    let overlay = dir.join("overlay.png");
+    for profile in ["paper", "release"] {
+        let _ = std::fs::remove_file(&overlay);
+        let mut a = c.oracle_args();
+        a.extend(s(&[
+            "--profile",
+            profile,
+            "--iterations",
+            "1",
+            "--overlay",
+            overlay.to_str().unwrap(),
+        ]));
+        let (code, _, err) = run(&a);
+        assert_eq!(code, 0, "{err}");
+        let img = image::open(&overlay).unwrap().to_rgb8();
+        let (w, h) = (400usize, 300usize);
+        // input | ground truth | prediction, 4 px gaps, at the input size.
+        assert_eq!(img.dimensions(), (3 * 400 + 8, 300));
+        let mask_png = image::open(root().join("golden/robust/chair_mask.png"))
+            .unwrap()
+            .to_luma8();
+        let mask: Vec<bool> = mask_png.pixels().map(|p| p.0[0] > 0).collect();
+        let near = |r: usize, col: usize, px: usize| {
+            (r.saturating_sub(px)..=(r + px).min(h - 1)).any(|rr| {
+                (col.saturating_sub(px)..=(col + px).min(w - 1))
+                    .any(|cc| edges_set_contains(&mask, w, h, rr, cc))
+            })
+        };
+        // The ground truth within 1 px (the render offsets differ by up to
+        // one pixel from TinyRenderer's (0, 1)); the prediction within 2 px
+        // (paper profile: the loop's principal point is the processed
+        // image's centre, 0.8 px from the true one in the input frame).
+        for (panel, px) in [(1usize, 1usize), (2, 2)] {
+            let x0 = panel * (w + 4);
+            let contour: Vec<(usize, usize)> = (0..h)
+                .flat_map(|r| (0..w).map(move |col| (r, col)))
+                .filter(|&(r, col)| img.get_pixel((x0 + col) as u32, r as u32).0 == [0, 255, 0])
+                .collect();
+            let e = edges(&mask, w, h);
+            assert!(
+                contour.len() as f64 > 0.8 * e.len() as f64,
+                "{profile} panel {panel}"
+            );
+            let on = contour.iter().filter(|&&(r, col)| near(r, col, px)).count();
+            assert!(
+                on as f64 >= 0.95 * contour.len() as f64,
+                "{profile} panel {panel}: {on} of {} contour pixels on PyBullet's silhouette",
+                contour.len()
+            );
+        }
+    }
+}
+
+fn edges_set_contains(mask: &[bool], w: usize, h: usize, r: usize, col: usize) -> bool {
+    let i = r * w + col;
+    mask[i]
+        && (r == 0
+            || col == 0
+            || r + 1 == h
+            || col + 1 == w
+            || !mask[i - 1]
+            || !mask[i + 1]
+            || !mask[i - w]
+            || !mask[i + w])
+}
+
+// ---------------------------------------------------------------------
+// 4. Replays of real dumps.
+// ---------------------------------------------------------------------
+
+#[test]
+fn item4_replay_uses_the_dumps_config_and_refuses_other_inputs() {
+    let dir = tmpdir("replay");
+    let c = case("chair");
+    let dump = dir.join("release.safetensors");
+    let mut a = c.oracle_args();
+    a.extend(s(&[
+        "--profile",
+        "release",
+        "--dump",
+        dump.to_str().unwrap(),
+        "--dump-level",
+        "geometry",
+    ]));
+    let (code, first, err) = run(&a);
+    assert_eq!(code, 0, "{err}");
+    // The README command: no --profile. It replays under the dump's release
+    // config and lands on the same pose, bit for bit.
+    let replay = |extra: &[&str], image: &str, mesh: &str| {
+        let mut a = s(&[
+            "run",
+            "--image",
+            image,
+            "--mesh",
+            mesh,
+            "--box",
+            &c.box_arg(),
+            "--K",
+            "600,600,200,150",
+            "--replay",
+            dump.to_str().unwrap(),
+            "--json",
+        ]);
+        a.extend(s(extra));
+        run(&a)
+    };
+    let (code, out, err) = replay(&[], &c.image(), &c.mesh);
+    assert_eq!(code, 0, "{err}");
+    let v0: Value = serde_json::from_str(&first).unwrap();
+    let v1: Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(v0["TCO"], v1["TCO"]);
+    assert_eq!(v0["K"], v1["K"]);
+    assert_eq!(v1["iterations"].as_array().unwrap().len(), 16);
+    // A profile other than the dump's is refused, naming both.
+    let (code, _, err) = replay(&["--profile", "paper"], &c.image(), &c.mesh);
+    assert_eq!(code, 2);
+    assert!(
+        err.contains("--profile") && err.contains("Release"),
+        "{err}"
+    );
+    // Another image or mesh than the dump's.
+    let (code, _, err) = replay(&[], "golden/robust/snowman.png", &c.mesh);
+    assert_eq!(code, 2);
+    assert!(
+        err.contains("--image") && err.contains("chair.png"),
+        "{err}"
+    );
+    let (code, _, err) = replay(&[], &c.image(), "golden/meshes/snowman/snowman.obj");
+    assert_eq!(code, 2);
+    assert!(err.contains("--mesh") && err.contains("chair.obj"), "{err}");
+    // More iterations than the dump holds: names the file and its count.
+    let (code, _, err) = replay(&["--iterations", "20"], &c.image(), &c.mesh);
+    assert_eq!(code, 2);
+    assert!(
+        err.contains("release.safetensors") && err.contains("16 iterations"),
+        "{err}"
+    );
+    assert!(err.contains("--iterations 15 or fewer"), "{err}");
+    // Fewer is a prefix of the same run.
+    let (code, out, err) = replay(&["--iterations", "3"], &c.image(), &c.mesh);
+    assert_eq!(code, 0, "{err}");
+    let v3: Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(v3["iterations"][3], v0["iterations"][3]);
+}
+
+// ---------------------------------------------------------------------
+// 6. Silent acceptance, and the issue-13 items of `run`.
+// ---------------------------------------------------------------------
+
+#[test]
+fn item6_inputs_that_were_silently_accepted_are_typed_errors_naming_the_flag() {
+    let dir = tmpdir("silent");
+    let c = case("chair");
+    let with = |flag: &str, value: &str| {
+        let mut a = c.oracle_args();
+        let i = a.iter().position(|x| x == flag).unwrap();
+        a[i + 1] = value.into();
+        a.extend(s(&["--profile", "release", "--iterations", "1"]));
+        a
+    };
+    let out_file = dir.join("never.png");
+    let cases: Vec<(Vec<String>, Vec<&str>)> = vec![
+        (
+            with("--oracle-pose", "2,0,0,0,2,0,0,0,2,0,0,1.5"),
+            vec!["--oracle-pose", "not a rotation"],
+        ),
+        (
+            with("--oracle-pose", "1,0,0,0,1,0,0,0,-1,0,0,1.5"),
+            vec!["--oracle-pose", "det R = -1"],
+        ),
+        (
+            with("--oracle-pose", "1,0,0,0,0,1,0,0,0,0,1,1.5"),
+            vec!["--oracle-pose", "3x4 [R|t]"],
+        ),
+        (
+            with("--oracle-pose", "1,0,0,0,1,0,0,0,1,0,0,-1"),
+            vec!["--oracle-pose", "behind the camera"],
+        ),
+        (
+            with("--oracle-K", "520,520,100,150"),
+            vec!["--oracle-K", "principal point"],
+        ),
+        (
+            with("--oracle-K", "520,600,200,150"),
+            vec!["--oracle-K", "fy/fx"],
+        ),
+        (
+            with("--box", "150,100,60,80"),
+            vec!["--box", "--box-format xywh"],
+        ),
+        (
+            {
+                let mut a = c.oracle_args();
+                a.extend(s(&["--iterations", "20000"]));
+                a
+            },
+            vec!["--iterations", "max_iterations"],
+        ),
+        (
+            {
+                let mut a = with("--box", &c.box_arg());
+                a.extend(s(&[
+                    "--dump",
+                    out_file.to_str().unwrap(),
+                    "--overlay",
+                    out_file.to_str().unwrap(),
+                ]));
+                a
+            },
+            vec!["--dump", "--overlay", "same file"],
+        ),
+        (
+            {
+                let mut a = with("--box", &c.box_arg());
+                a.extend(s(&["--overlay", &c.image(), "--force"]));
+                a
+            },
+            vec!["--overlay", "input"],
+        ),
+        (
+            {
+                let mut a = with("--box", &c.box_arg());
+                a.extend(s(&[
+                    "--coarse",
+                    "/nonexistent",
+                    "--refiner",
+                    "/nonexistent",
+                    "--replay",
+                    "obs.png",
+                ]));
+                a
+            },
+            vec!["cannot be used with"],
+        ),
+        (
+            {
+                let mut a = with("--box", &c.box_arg());
+                a.extend(s(&["--gt-pose", &c.pose_arg()]));
+                a
+            },
+            vec!["--gt-K"],
+        ),
+    ];
+    for (args, needles) in cases {
+        let (code, _, err) = run(&args);
+        assert_eq!(code, 2, "{args:?}: {err}");
+        for n in needles {
+            assert!(err.contains(n), "{args:?}: {err:?} lacks {n:?}");
+        }
+        assert!(!err.contains("panicked"), "{err}");
+        assert!(!out_file.exists());
+    }
+    // The image is untouched by the refused --overlay.
+    let png = std::fs::read(root().join(c.image())).unwrap();
+    assert!(png.starts_with(b"\x89PNG"));
+}
+
+#[test]
+fn item6_box_formats_principal_point_warning_and_iterations_zero() {
+    let c = case("chair");
+    let b = c.mask_box;
+    let base = |bx: &str, extra: &[&str]| {
+        let mut a = c.oracle_args();
+        let i = a.iter().position(|x| x == "--box").unwrap();
+        a[i + 1] = bx.into();
+        a.extend(s(&["--iterations", "0"]));
+        a.extend(s(extra));
+        run(&a)
+    };
+    let xyxy = join(&b);
+    let xywh = join(&[b[0], b[1], b[2] - b[0], b[3] - b[1]]);
+    let (c1, o1, e1) = base(&xyxy, &[]);
+    let (c2, o2, e2) = base(&xywh, &["--box-format", "xywh"]);
+    assert_eq!((c1, c2), (0, 0), "{e1}{e2}");
+    let (v1, v2): (Value, Value) = (
+        serde_json::from_str(&o1).unwrap(),
+        serde_json::from_str(&o2).unwrap(),
+    );
+    assert_eq!(v1["init"], v2["init"]);
+    // --iterations 0: the coarse iteration only, in front of the camera.
+    assert_eq!(v1["iterations"].as_array().unwrap().len(), 1);
+    assert!(matrix(&v1["TCO"])[2][3] > 0.0);
+    // A principal point outside the image is accepted (the release does)
+    // with a warning.
+    let mut a = c.oracle_args();
+    let i = a.iter().position(|x| x == "--K").unwrap();
+    a[i + 1] = "600,600,900,150".into();
+    a.extend(s(&["--iterations", "0", "--profile", "paper"]));
+    let (code, _, err) = run(&a);
+    assert_eq!(code, 0, "{err}");
+    assert!(
+        err.contains("warning: --K principal point (900, 150) lies outside"),
+        "{err}"
+    );
+}
+
+#[test]
+fn item5_the_reduced_width_network_fails_clearly_and_keeps_its_dump() {
+    // The README's network example: the committed r50_div16 weights are
+    // untrained; the coarse update puts the object behind the camera.
+    let dir = tmpdir("net");
+    let c = case("chair");
+    let dump = dir.join("net.safetensors");
+    let a = s(&[
+        "run",
+        "--image",
+        &c.image(),
+        "--mesh",
+        &c.mesh,
+        "--box",
+        &c.box_arg(),
+        "--profile",
+        "release",
+        "--coarse",
+        "golden/resnet/r50_div16.pth.tar",
+        "--refiner",
+        "golden/resnet/r50_div16.pth.tar",
+        "--width-divisor",
+        "16",
+        "--iterations",
+        "0",
+        "--dump",
+        dump.to_str().unwrap(),
+    ]);
+    let (code, out, err) = run(&a);
+    assert_eq!(code, 2, "{out}{err}");
+    assert!(
+        err.contains("iteration 1 of 1 (coarse, update)") && err.contains("behind the camera"),
+        "{err}"
+    );
+    assert!(out.is_empty(), "no pose printed: {out}");
+    let d = Dump::read(&dump).unwrap();
+    assert_eq!(d.meta["incomplete"]["step"], "update");
+    let t = d.get_f64(&iter_name(1, IterTensor::TcoOut)).unwrap();
+    assert!(
+        t[11] < 0.0,
+        "the dump shows the z the update produced: {t:?}"
+    );
+    assert!(d.get(&iter_name(1, IterTensor::Features)).is_some());
 }
