@@ -9,11 +9,11 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use criterion::Criterion;
+use focalpose::pipeline::{DumpLevel, NetworkPredictor, Pipeline};
+use focalpose::resnet::{FocalPoseNet, ResNetConfig};
 use focalpose::synth::demo::{
     demo_case, demo_weights, observation, WEIGHT_SEED_COARSE, WEIGHT_SEED_REFINER,
 };
-use focalpose::pipeline::{DumpLevel, NetworkPredictor, Pipeline};
-use focalpose::resnet::{FocalPoseNet, ResNetConfig};
 
 fn peak_rss_mb() -> f64 {
     std::fs::read_to_string("/proc/self/status")
