@@ -64,6 +64,15 @@ pub mod picture {
 /// OBJ/MTL meshes and textures.
 pub mod mesh {
     pub use crate::io::mesh::*;
+    /// The vertex array the released code builds from an OBJ (trimesh
+    /// 3.5.16 rules, docs/release_points.md).
+    pub mod release {
+        pub use crate::io::release_obj::*;
+    }
+}
+/// `.npy` arrays.
+pub mod npy {
+    pub use crate::io::npy::*;
 }
 /// Initialisation `theta^0` (docs/spec.md 4.1).
 pub mod init {

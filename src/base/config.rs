@@ -20,8 +20,16 @@ pub enum DatasetKind {
 pub enum Profile {
     /// The seed paper's equations.
     Paper,
-    /// What the released PyTorch code runs.
+    /// What the released PyTorch code's evaluation path runs
+    /// (`run_pose_evaluation.py`).
     Release,
+    /// The released single-image script (`run_single_image_inference.py`):
+    /// the release profile with `K_init = [f0, H/2, W/2]`
+    /// ([`InitPrincipalPoint::SwappedHalfSize`]). The script's plain
+    /// `cv2.resize` of the photo is not reproduced: observations go through
+    /// the release preprocessing (docs/spec.md 6).
+    #[serde(rename = "release-single-image")]
+    ReleaseSingleImage,
 }
 
 /// Crop aspect ratio `r` used in SPEC 4.2.
@@ -60,8 +68,47 @@ pub enum InitDepth {
 pub enum InitPrincipalPoint {
     /// Image centre `(W/2, H/2)` (paper).
     ImageCentre,
-    /// The given K's principal point (release; GT K in evaluation).
+    /// The given K's principal point (release: the evaluation runner
+    /// takes the ground-truth K with `f = f0`).
     GivenK,
+    /// `(H/2, W/2)`: the released single-image script's `K_init`, which
+    /// puts `input_resize[0] / 2 = H/2` at `cx` and `W/2` at `cy` (the same
+    /// as the image centre only for square images).
+    SwappedHalfSize,
+}
+
+/// Where the mesh points (initialisation and crop boxes) come from
+/// (docs/spec.md 2).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum MeshPointsSource {
+    /// The loaded mesh's vertex list (tobj, single index, in file order).
+    #[default]
+    MeshVertices,
+    /// The vertex array the released `MeshDataBase` builds with trimesh
+    /// 3.5.16 (docs/release_points.md), padded to the database's largest
+    /// mesh (release).
+    ReleaseTrimesh,
+}
+
+/// Which of the mesh points the crop boxes use (docs/spec.md 2, 4.2).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CropPoints {
+    /// Every mesh point (paper).
+    All,
+    /// `RandomState(0).choice(N, n, replace=False)` of the (padded) points,
+    /// as `sample_points(n, deterministic=True)` (release: n = 2000).
+    /// With [`MeshPointsSource::ReleaseTrimesh`] a database whose largest
+    /// mesh has fewer than `n` points is an error (the release asserts);
+    /// with [`MeshPointsSource::MeshVertices`] such a mesh uses all its
+    /// points.
+    Subset(usize),
+}
+
+/// The crop-point rule of configurations written before the switch existed.
+fn default_crop_points() -> CropPoints {
+    CropPoints::Subset(2000)
 }
 
 /// Focal length across refiner iterations (SPEC 1, eq. 3).
@@ -115,6 +162,12 @@ pub struct Config {
     pub render_offset: [f64; 2],
     pub pose_loss: PoseLossReduction,
     pub focal_loss: FocalLossReduction,
+    /// Where the mesh points come from (absent in older dumps: mesh vertices).
+    #[serde(default)]
+    pub mesh_points: MeshPointsSource,
+    /// Which points the crop boxes use (absent in older dumps: by profile).
+    #[serde(default = "default_crop_points")]
+    pub crop_points: CropPoints,
     /// Initial focal length `f0` in pixels (600).
     pub f0: f64,
     /// DeepIM crop enlargement `lambda` (1.4).
@@ -135,6 +188,7 @@ impl Config {
         match profile {
             Profile::Paper => Self::paper(dataset),
             Profile::Release => Self::release(dataset),
+            Profile::ReleaseSingleImage => Self::release_single_image(dataset),
         }
     }
 
@@ -157,6 +211,8 @@ impl Config {
             render_offset: [0.0, 0.0],
             pose_loss: PoseLossReduction::MeanPointL1,
             focal_loss: FocalLossReduction::PerSample,
+            mesh_points: MeshPointsSource::MeshVertices,
+            crop_points: CropPoints::All,
             f0: 600.0,
             lambda: 1.4,
             n_coarse: 1,
@@ -180,7 +236,19 @@ impl Config {
             render_offset: [0.5, 0.5],
             pose_loss: PoseLossReduction::MeanAllCoords,
             focal_loss: FocalLossReduction::BroadcastHalf,
+            mesh_points: MeshPointsSource::ReleaseTrimesh,
+            crop_points: CropPoints::Subset(2000),
             ..Self::paper(dataset)
+        }
+    }
+
+    /// The `release-single-image` preset: [`Config::release`] with the
+    /// single-image script's principal point.
+    pub fn release_single_image(dataset: DatasetKind) -> Self {
+        Config {
+            profile: Profile::ReleaseSingleImage,
+            init_principal_point: InitPrincipalPoint::SwappedHalfSize,
+            ..Self::release(dataset)
         }
     }
 

@@ -173,7 +173,10 @@ pub fn run(a: EvalArgs) -> Result<i32> {
         score_predictions(&ds, &preds, &meshes, shard, !a.quiet)?
     } else {
         let mut config = match a.profile.as_str() {
-            "release" => Config::release(kind),
+            "release" => Config {
+                mesh_points: crate::base::config::MeshPointsSource::MeshVertices,
+                ..Config::release(kind)
+            },
             "paper" => Config::paper(kind),
             p => {
                 return Err(Error::invalid(

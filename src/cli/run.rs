@@ -361,6 +361,7 @@ pub fn run(args: RunArgs) -> Result<i32> {
         ProfileArg::Release => Profile::Release,
     };
     let mut cfg = Config::new(profile, dataset);
+    cfg.mesh_points = crate::base::config::MeshPointsSource::MeshVertices;
     if let Some(n) = args.iterations {
         cfg.n_refiner = n;
     }

@@ -5,6 +5,8 @@ pub mod checkpoint;
 pub mod fs;
 pub mod json;
 pub mod mesh;
+pub mod npy;
 pub mod picture;
 pub mod pth;
+pub mod release_obj;
 pub mod safetensors;

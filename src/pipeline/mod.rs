@@ -15,11 +15,13 @@
 //! Architecture invariant: data flows one way; an iteration reads only the
 //! previous iteration's `(TCO, K)` and the fixed inputs.
 
+mod points;
 mod predictors;
 mod results;
 mod run;
 
 pub use crate::dump::names::DumpLevel;
+pub use points::MeshPoints;
 pub use predictors::{
     IterationInput, NetworkPredictor, OraclePredictor, Prediction, Predictor, ReplayPredictor,
 };

@@ -15,6 +15,7 @@ use crate::stages::render::{RenderParams, Renderer};
 use crate::stages::update::{update_focal, update_pose, NetOutput};
 use crate::{BBox, Error, Intrinsics, Pose, Real, Result, Tensor};
 
+use super::points::MeshPoints;
 use super::predictors::{IterationInput, Predictor};
 use super::results::{IterationRecord, RunResult};
 
@@ -126,39 +127,45 @@ pub struct Pipeline<T> {
 }
 
 impl<T: Real + IntoDumpData> Pipeline<T> {
-    /// A pipeline for `config` rendering with `renderer`; the points are the
-    /// mesh vertices (SPEC 2): all of them for the paper profile's crop, and
-    /// the release subset (`RandomState(0).choice(N, 2000)`) for the release
-    /// profile's crop. Meshes with fewer than 2000 vertices use all of them
-    /// (the released code asserts there).
+    /// A pipeline for `config` rendering with `renderer`, its points taken
+    /// from the renderer's mesh by the configuration's switches
+    /// ([`MeshPoints::from_vertices`]). Configurations asking for
+    /// release-trimesh points need the OBJ file: use
+    /// [`Pipeline::with_points`] with [`MeshPoints::for_run`].
     pub fn new(
         config: Config,
         renderer: Arc<Renderer>,
         image_size: (usize, usize),
     ) -> Result<Self> {
-        let verts: Vec<Vec3<T>> = renderer
-            .mesh()
-            .vertices()
-            .iter()
-            .map(|v| v.map(T::from_f64))
-            .collect();
-        if verts.is_empty() {
-            return Err(Error::invalid("mesh", "has no vertices"));
+        if config.mesh_points == crate::base::config::MeshPointsSource::ReleaseTrimesh {
+            return Err(Error::invalid(
+                "mesh points",
+                "the configuration asks for release-trimesh points, which are read from the OBJ \
+                 file: build the pipeline with Pipeline::with_points(MeshPoints::for_run(..)), or \
+                 set mesh_points to mesh_vertices",
+            ));
         }
-        let crop_points = match config.profile {
-            crate::Profile::Paper => verts.clone(),
-            crate::Profile::Release => {
-                let n = verts.len();
-                crate::base::nprandom::release_point_subset(&verts, n, n.min(2000))?
-            }
-        };
+        let points = MeshPoints::from_vertices(&config, renderer.mesh().vertices())?;
+        Self::with_points(config, renderer, image_size, points)
+    }
+
+    /// A pipeline with explicit points (docs/spec.md 2).
+    pub fn with_points(
+        config: Config,
+        renderer: Arc<Renderer>,
+        image_size: (usize, usize),
+        points: MeshPoints<T>,
+    ) -> Result<Self> {
+        if points.init.is_empty() || points.crop.is_empty() {
+            return Err(Error::invalid("mesh points", "empty point set"));
+        }
         Ok(Pipeline {
             geometry: RunGeometry {
                 config,
-                crop_points,
+                crop_points: points.crop,
                 image_size,
             },
-            init_points: verts,
+            init_points: points.init,
             renderer,
             dump_level: DumpLevel::Images,
         })

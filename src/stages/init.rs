@@ -46,6 +46,16 @@ pub fn initial_theta<T: Real>(
             ensure_finite("initial_theta: K_given", &[k_given.cx, k_given.cy])?;
             (k_given.cx, k_given.cy)
         }
+        InitPrincipalPoint::SwappedHalfSize => {
+            if img_hw.0 == 0 || img_hw.1 == 0 {
+                return Err(Error::invalid(
+                    "initial_theta: image size",
+                    format!("{img_hw:?} has a zero side"),
+                ));
+            }
+            let two = T::from_f64(2.0);
+            (T::from_usize(img_hw.0) / two, T::from_usize(img_hw.1) / two)
+        }
         InitPrincipalPoint::ImageCentre => {
             if img_hw.0 == 0 || img_hw.1 == 0 {
                 return Err(Error::invalid(

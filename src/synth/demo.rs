@@ -65,7 +65,13 @@ fn rot_y(a: f64) -> [[f64; 3]; 3] {
 
 /// Build the demo case: load the mesh, render the observation.
 pub fn demo_case() -> Result<DemoCase> {
-    let config = Config::release(DatasetKind::Pix3d);
+    // The demo chair has 1923 vertices as the released loader reads it
+    // (trimesh 3.5.16), under the release's 2000-point sample: the released
+    // code cannot run it, so the demo takes the mesh's own vertex list.
+    let config = Config {
+        mesh_points: crate::base::config::MeshPointsSource::MeshVertices,
+        ..Config::release(DatasetKind::Pix3d)
+    };
     let mesh = Mesh::load_obj(&demo_mesh_path(), &LoadOptions::default())?;
     let renderer = Arc::new(Renderer::new(Arc::new(mesh))?);
     // Ground truth: the y-up chair upright, seen from slightly above, 1.8 m

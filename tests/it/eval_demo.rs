@@ -19,6 +19,7 @@ fn tmp(name: &str) -> PathBuf {
 
 fn config() -> Config {
     let mut c = Config::release(DsKind::Pix3d);
+    c.mesh_points = focalpose::config::MeshPointsSource::MeshVertices;
     c.n_refiner = 2;
     c.net_h = 60;
     c.net_w = 80;

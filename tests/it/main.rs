@@ -17,6 +17,7 @@ mod foundation_props;
 mod fuzz_corpus_replay;
 mod pipeline_loop;
 mod preprocess_release;
+mod release_points;
 mod render_bvh;
 mod render_cli;
 mod render_errors;

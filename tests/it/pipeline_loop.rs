@@ -64,6 +64,7 @@ fn demo_network_dump_matches_committed_golden() {
 fn oracle_converges(profile: Profile) {
     let mut c = case();
     c.config = Config::new(profile, DatasetKind::Pix3d);
+    c.config.mesh_points = focalpose::config::MeshPointsSource::MeshVertices;
     c.config.n_refiner = 2;
     let r64 = oracle_run::<f64>(&c, DumpLevel::Geometry).unwrap();
     let r32 = oracle_run::<f32>(&c, DumpLevel::Geometry).unwrap();

@@ -103,6 +103,8 @@ pub fn run_case<T: Real + IntoDumpData>(c: &Value, level: DumpLevel) -> Dump {
         _ => DatasetKind::Cars,
     };
     let mut cfg = Config::new(profile, dataset);
+    // The torch references take the mesh's vertex list (tobj order).
+    cfg.mesh_points = focalpose::config::MeshPointsSource::MeshVertices;
     cfg.n_refiner = c["iterations"].as_u64().unwrap() as usize;
     let mesh = Mesh::load_obj(
         &root().join(c["mesh"].as_str().unwrap()),
