@@ -153,14 +153,21 @@ pub struct Config {
     pub net_h: usize,
     /// Network input width `W_net`.
     pub net_w: usize,
+    /// Crop aspect ratio `r` (docs/spec.md 4.2).
     pub crop_aspect: CropAspect,
+    /// Rotation of `theta^0` (4.1).
     pub init_rotation: InitRotation,
+    /// Depth of `theta^0` (4.1).
     pub init_depth: InitDepth,
+    /// Principal point of `K^0` (4.1).
     pub init_principal_point: InitPrincipalPoint,
+    /// Focal length across refiner iterations (1, eq. 3).
     pub focal_propagation: FocalPropagation,
     /// Render pixel offset `o = (ox, oy)` (SPEC 4.4).
     pub render_offset: [f64; 2],
+    /// Pose-loss distance (5).
     pub pose_loss: PoseLossReduction,
+    /// Focal-loss reduction (5).
     pub focal_loss: FocalLossReduction,
     /// Where the mesh points come from (absent in older dumps: mesh vertices).
     #[serde(default)]

@@ -8,33 +8,61 @@ use std::path::PathBuf;
 pub enum Error {
     /// A value is outside its domain (`f <= 0`, zero-area box, ...).
     #[error("invalid {what}: {detail}")]
-    Invalid { what: String, detail: String },
+    Invalid {
+        /// What was checked (a flag, key, parameter).
+        what: String,
+        /// Why the value is refused.
+        detail: String,
+    },
     /// A NaN or infinity where a finite number is required.
     #[error("non-finite value in {what}")]
-    NonFinite { what: String },
+    NonFinite {
+        /// Where the value was found.
+        what: String,
+    },
     /// A tensor or array has the wrong shape or length.
     #[error("shape mismatch for {name}: expected {expected}, got {got}")]
     Shape {
+        /// The tensor or array.
         name: String,
+        /// The shape required.
         expected: String,
+        /// The shape found.
         got: String,
     },
     /// A required key, tensor or entry is absent.
     #[error("missing {what}")]
-    Missing { what: String },
+    Missing {
+        /// What is absent, with where it was looked for.
+        what: String,
+    },
     /// Input over a documented resource limit (rejected before allocation).
     #[error("{what} exceeds the limit: {got} > {limit}")]
-    Limit { what: String, limit: u64, got: u64 },
+    Limit {
+        /// The bounded quantity.
+        what: String,
+        /// The limit in force.
+        limit: u64,
+        /// The value found (or declared).
+        got: u64,
+    },
     /// A file could not be read or written.
     #[error("{path}: {source}")]
     Io {
+        /// The file.
         path: PathBuf,
+        /// The operating system's error.
         #[source]
         source: std::io::Error,
     },
     /// A file's content is malformed.
     #[error("{path}: {detail}")]
-    Format { path: String, detail: String },
+    Format {
+        /// The file (or input) name.
+        path: String,
+        /// What is malformed.
+        detail: String,
+    },
 }
 
 /// Shorthand result type.

@@ -171,9 +171,13 @@ impl<T: Real> Pose<T> {
 /// Pinhole intrinsics `K = [[fx, 0, cx], [0, fy, cy], [0, 0, 1]]`.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Intrinsics<T> {
+    /// Focal length along x, pixels.
     pub fx: T,
+    /// Focal length along y, pixels.
     pub fy: T,
+    /// Principal point x, pixels.
     pub cx: T,
+    /// Principal point y, pixels.
     pub cy: T,
 }
 
@@ -210,9 +214,13 @@ impl<T: Real> Intrinsics<T> {
 /// Axis-aligned box `[x1, y1, x2, y2]` in pixels.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct BBox<T> {
+    /// Left edge.
     pub x1: T,
+    /// Top edge.
     pub y1: T,
+    /// Right edge.
     pub x2: T,
+    /// Bottom edge.
     pub y2: T,
 }
 

@@ -41,7 +41,9 @@ pub trait Real:
     const EPSILON: Self;
     /// Bytes per element.
     const BYTES: usize;
+    /// 0.
     fn zero() -> Self;
+    /// 1.
     fn one() -> Self;
     /// Round-to-nearest conversion from f64 (exact for f64).
     fn from_f64(x: f64) -> Self;
@@ -49,18 +51,29 @@ pub trait Real:
     fn to_f64(self) -> f64;
     /// Conversion from f32 (exact).
     fn from_f32(x: f32) -> Self;
+    /// `x` rounded to the type.
     fn from_usize(x: usize) -> Self {
         Self::from_f64(x as f64)
     }
+    /// Square root (libm, correctly rounded).
     fn sqrt(self) -> Self;
+    /// `e^x` (libm).
     fn exp(self) -> Self;
+    /// Natural logarithm (libm).
     fn ln(self) -> Self;
+    /// Sine (libm).
     fn sin(self) -> Self;
+    /// Cosine (libm).
     fn cos(self) -> Self;
+    /// Arc cosine (libm).
     fn acos(self) -> Self;
+    /// `atan2(self, x)` (libm).
     fn atan2(self, x: Self) -> Self;
+    /// Absolute value.
     fn abs(self) -> Self;
+    /// Largest integer not above.
     fn floor(self) -> Self;
+    /// Neither NaN nor infinite.
     fn is_finite(self) -> bool;
     /// IEEE maxNum-like: returns the larger; `NaN` never expected here
     /// (inputs are validated).
@@ -71,6 +84,7 @@ pub trait Real:
             self
         }
     }
+    /// The smaller: returns `other` when `other < self`, else `self`.
     fn min(self, other: Self) -> Self {
         if other < self {
             other

@@ -38,6 +38,7 @@ pub struct Dump {
 
 /// Conversion of a tensor into dump data (implemented for f32, f64, u8, u32).
 pub trait IntoDumpData: Copy {
+    /// Wrap a vector of elements as dump data.
     fn into_dump(v: Vec<Self>) -> DumpData;
 }
 impl IntoDumpData for f32 {

@@ -12,8 +12,11 @@ use crate::{Error, Real, Result, Tensor};
 /// An RGB u8 picture, row-major, 3 bytes per pixel.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Picture {
+    /// Width in pixels.
     pub width: usize,
+    /// Height in pixels.
     pub height: usize,
+    /// `3 * width * height` bytes, row-major RGB.
     pub rgb: Vec<u8>,
 }
 

@@ -39,25 +39,40 @@ pub struct ObjLimits {
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub enum ObjError {
     /// The OBJ file could not be read.
-    Io { path: PathBuf, message: String },
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The reader's message.
+        message: String,
+    },
     /// The input exceeds a bound of [`ObjLimits`].
     Limit {
+        /// The file.
         path: PathBuf,
+        /// 1-based line (0: the whole file).
         line: usize,
+        /// The bounded quantity.
         what: &'static str,
+        /// The bound.
         limit: u64,
     },
     /// The released loader fails here too (or yields no mesh).
     Rejected {
+        /// The file.
         path: PathBuf,
+        /// 1-based line (0: the whole file).
         line: usize,
+        /// What the released loader trips on.
         message: String,
     },
     /// The released loader's result here depends on behaviour this module
     /// does not reproduce.
     Unsupported {
+        /// The file.
         path: PathBuf,
+        /// 1-based line (0: the whole file).
         line: usize,
+        /// The construct that is not reproduced.
         message: String,
     },
 }
