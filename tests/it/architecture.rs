@@ -72,14 +72,7 @@ fn crate_paths(text: &str) -> Vec<(usize, String, Option<String>)> {
             };
             let a = ident(rest);
             let after = &rest[a.len()..];
-            let b = if let Some(r) = after.strip_prefix("::") {
-                let b = ident(r);
-                (!b.is_empty()).then_some(b)
-            } else if after.starts_with("::{") || after.starts_with('{') {
-                None
-            } else {
-                None
-            };
+            let b = after.strip_prefix("::").map(ident).filter(|b| !b.is_empty());
             if a.is_empty() {
                 // `use crate::{A, B}`: root items.
                 if let Some(r) = rest.strip_prefix('{') {

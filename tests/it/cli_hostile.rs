@@ -452,7 +452,7 @@ fn compare_matrix() {
             let err = String::from_utf8_lossy(&o.stderr);
             assert_eq!(o.status.code(), Some(2), "{case}: {err}");
             assert!(
-                err.contains("error") && err.contains(&needle),
+                err.contains("error") && err.contains(needle),
                 "{case}: {err}"
             );
             assert!(o.stdout.is_empty(), "{case}: partial report on stdout");

@@ -150,7 +150,7 @@ fn run_bad_inputs_exit_2_with_a_message_and_no_output() {
     // An image file that is not an image.
     let fake = d.join("fake.png");
     std::fs::write(&fake, b"\x89PNG garbage").unwrap();
-    let (code, _, stderr) = out(bin().args(&set("--image", fake.to_str().unwrap())));
+    let (code, _, stderr) = out(bin().args(set("--image", fake.to_str().unwrap())));
     assert_eq!(code, 2);
     assert!(stderr.contains("fake.png"), "{stderr}");
 }

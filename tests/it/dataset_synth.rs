@@ -98,7 +98,7 @@ fn mean_std(v: &[f64]) -> (f64, f64) {
 fn uniform_rotation_statistics() {
     let mut r = Rng::new(1);
     let n = 20000;
-    let mut entries = vec![Vec::with_capacity(n); 9];
+    let mut entries: Vec<Vec<_>> = (0..9).map(|_| Vec::with_capacity(n)).collect();
     let mut traces = Vec::with_capacity(n);
     for _ in 0..n {
         let m = uniform_rotation(&mut r);

@@ -463,7 +463,7 @@ fn output_is_bitwise_independent_of_thread_count() {
         let base = outs.iter().find(|x| x.0 == *ss).unwrap();
         assert_bits_equal(&base.2, o, &format!("supersample {ss}, {n} threads"));
         assert!(o.hit_count() > 1000);
-        assert!(o.triangle_id.iter().any(|&i| i == NO_HIT));
+        assert!(o.triangle_id.contains(&NO_HIT));
     }
     // repeated runs
     let again = r.render(&p).unwrap();

@@ -107,7 +107,7 @@ fn facing_textured_quad_hits_expected_texels() {
     assert_eq!(px(50, 50), [128, 128, 128]);
     assert!((out.depth[50 * 101 + 50] - 1.0).abs() < 1e-15);
     // outside the quad (|x| > 0.5): background 0 and the empty markers
-    let i = 50 * 101 + 0; // x = -0.5: on the edge, hit
+    let i = 50 * 101; // column 0, x = -0.5: on the edge, hit
     assert!(out.mask[i]);
     let p2 = params(
         11,
@@ -192,7 +192,7 @@ fn shading_factor_and_material_fallbacks() {
     let a = std::f64::consts::FRAC_PI_3;
     let (c, s) = (a.cos(), a.sin());
     let pos = vec![
-        [-1.0 * c, -1.0, -1.0 * s],
+        [-c, -1.0, -s],
         [1.0 * c, -1.0, 1.0 * s],
         [0.0, 1.0, 0.0],
     ];
