@@ -7,11 +7,17 @@ Usage (with ponimatkin/focalpose installed, or on ``TorchPosePredictor``)::
     hook.record_init(TCO_init, K_init)             # optional: init/TCO, init/K
     model(images=..., K=K_init, labels=..., TCO=TCO_init, n_iterations=1,
           update_focal_length=True)                  # the coarse call
+    hook.remove()                                     # BEFORE hooking the refiner
     refiner_hook = DumpHook(refiner, dump=hook.dump, start=hook.iteration)
     refiner(...)                                      # refiner calls continue the numbering
-    hook.finish(TCO_final, K_final)
+    refiner_hook.finish(TCO_final, K_final)
+    refiner_hook.remove()                             # restores the methods
     hook.dump.save("port.safetensors")
-    hook.remove()                                     # restores the methods
+
+The released coarse and refiner models share ONE renderer, so two live hooks
+would wrap ``renderer.render`` twice and the second would overwrite the
+first's renders: a hook refuses to install over another live hook (remove
+the coarse hook first, as above).
 
 The hook replaces, on the instance only, ``crop_inputs``,
 ``renderer.render``, ``net_forward``, ``update_camera_matrix`` and
@@ -28,7 +34,10 @@ return it; a dump may hold any subset of the names).
 
 import torch
 
-from reference import Dump
+try:
+    from .reference import Dump
+except ImportError:  # run from this folder
+    from reference import Dump
 
 
 def _first(x):
@@ -51,11 +60,17 @@ class DumpHook:
         self.phase = "idle"
         self._saved = {}
         self._handles = []
+        r = model.renderer
+        for obj, name in [(model, n) for n in ("crop_inputs", "net_forward", "update_camera_matrix", "update_pose")] + [(r, "render")]:
+            if getattr(getattr(obj, name), "_focalpose_dump_hook", None) is not None:
+                raise RuntimeError(
+                    f"{type(obj).__name__}.{name} is already wrapped by a live DumpHook (the released "
+                    "coarse and refiner models share one renderer): call remove() on the first hook "
+                    "before hooking the next model")
         for name in ("crop_inputs", "net_forward", "update_camera_matrix", "update_pose"):
             orig = getattr(model, name)
             self._saved[name] = (model, name, model.__dict__.get(name))
             setattr(model, name, self._wrap(name, orig))
-        r = model.renderer
         self._saved["render"] = (r, "render", r.__dict__.get("render"))
         r.render = self._wrap("render", r.render)
         self._handles.append(model.pose_fc.register_forward_pre_hook(self._features))
@@ -161,4 +176,6 @@ class DumpHook:
             self.phase = "updated"
             return out
 
-        return locals()[name]
+        fn = locals()[name]
+        fn._focalpose_dump_hook = self
+        return fn

@@ -28,7 +28,10 @@ import torch
 import torchvision
 from torch import nn
 
-from weights import FocalPoseNet, generate_state_dict, load_state_dict, load_weights_file, transform_heads
+try:
+    from .weights import FocalPoseNet, generate_state_dict, load_state_dict, load_weights_file, transform_heads
+except ImportError:  # run from this folder
+    from weights import FocalPoseNet, generate_state_dict, load_state_dict, load_weights_file, transform_heads
 
 TORCH_CRATE_VERSION = "torch-reference-1"
 
