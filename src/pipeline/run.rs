@@ -221,6 +221,18 @@ impl<T: Real + IntoDumpData> Pipeline<T> {
         let cfg = &self.geometry.config;
         let mut d = Dump::new();
         self.meta(&mut d);
+        // The points this run used (docs/spec.md 2), so that a port with
+        // another loader can be compared from the start.
+        for (name, pts) in [
+            (Name::InitPoints, &self.init_points),
+            (Name::CropPoints, &self.geometry.crop_points),
+        ] {
+            d.push(
+                &name.to_string(),
+                &[pts.len(), 3],
+                pts.iter().flatten().copied().collect(),
+            );
+        }
         push_pose(&mut d, Name::InitTco, &pose0);
         push_k(&mut d, Name::InitK, &k0);
         let mut pose = pose0;

@@ -72,7 +72,10 @@ fn crate_paths(text: &str) -> Vec<(usize, String, Option<String>)> {
             };
             let a = ident(rest);
             let after = &rest[a.len()..];
-            let b = after.strip_prefix("::").map(ident).filter(|b| !b.is_empty());
+            let b = after
+                .strip_prefix("::")
+                .map(ident)
+                .filter(|b| !b.is_empty());
             if a.is_empty() {
                 // `use crate::{A, B}`: root items.
                 if let Some(r) = rest.strip_prefix('{') {

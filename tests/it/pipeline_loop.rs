@@ -216,7 +216,16 @@ fn dump_records_profile_config_and_version() {
     assert_eq!(d.meta["crate_version"], env!("CARGO_PKG_VERSION"));
     assert_eq!(d.meta["config"]["net_h"], 240);
     let names: Vec<&str> = d.tensors().iter().map(|t| t.name.as_str()).collect();
-    assert_eq!(&names[..3], &["init/TCO", "init/K", "iter01/TCO_in"]);
+    assert_eq!(
+        &names[..5],
+        &[
+            "points/init",
+            "points/crop",
+            "init/TCO",
+            "init/K",
+            "iter01/TCO_in"
+        ]
+    );
     assert_eq!(names.last(), Some(&"final/K"));
     assert_eq!(names.iter().filter(|n| n.ends_with("/TCO_out")).count(), 16);
 }

@@ -191,11 +191,7 @@ fn shading_factor_and_material_fallbacks() {
     // plane tilted 60 degrees from the view ray: |n . d_hat| = 1/2 -> s = 0.75
     let a = std::f64::consts::FRAC_PI_3;
     let (c, s) = (a.cos(), a.sin());
-    let pos = vec![
-        [-c, -1.0, -s],
-        [1.0 * c, -1.0, 1.0 * s],
-        [0.0, 1.0, 0.0],
-    ];
+    let pos = vec![[-c, -1.0, -s], [1.0 * c, -1.0, 1.0 * s], [0.0, 1.0, 0.0]];
     let kd = Material {
         name: "kd".into(),
         kd: Some([1.0, 0.5, 0.2]),
