@@ -1,0 +1,100 @@
+//! Shading v1, texture sampling and `u8` quantisation (docs/spec.md 4.4; the
+//! exact formulas are in the doc of [`super`], "Exact definition"):
+//! `s = 0.5 + 0.5 |n_hat . d_hat|`, albedo from the bilinear `map_Kd` lookup,
+//! `Kd` or white, `u8 = floor(255 clamp(c, 0, 1) + 0.5)`.
+
+use super::ray::{Hit, Ray};
+use super::Renderer;
+use crate::base::geometry::dot;
+use crate::io::mesh::Texture;
+
+/// Unit geometric normal `n / sqrt(n.n)`, `n = (B - A) x (C - A)`; `None`
+/// when degenerate (`n.n == 0` or not finite).
+pub(super) fn normal_of(v: &[[f64; 3]; 3]) -> Option<[f64; 3]> {
+    let e1 = [v[1][0] - v[0][0], v[1][1] - v[0][1], v[1][2] - v[0][2]];
+    let e2 = [v[2][0] - v[0][0], v[2][1] - v[0][1], v[2][2] - v[0][2]];
+    let n = crate::base::geometry::cross(&e1, &e2);
+    let nn = dot(&n, &n);
+    if nn > 0.0 && nn.is_finite() {
+        let l = nn.sqrt();
+        Some([n[0] / l, n[1] / l, n[2] / l])
+    } else {
+        None
+    }
+}
+
+impl Renderer {
+    /// Albedo of the hit (texture, `Kd` or white).
+    fn albedo(&self, h: &Hit) -> [f64; 3] {
+        let id = h.id as usize;
+        let mat = match self.mesh.triangle_material[id] {
+            Some(m) => &self.mesh.materials[m as usize],
+            None => return [1.0; 3],
+        };
+        if let (Some(tex), false) = (&mat.texture, self.mesh.uvs.is_empty()) {
+            let tri = &self.mesh.triangles[id];
+            let b0 = h.u / h.det;
+            let b1 = h.v / h.det;
+            let b2 = h.w / h.det;
+            let uv0 = self.mesh.uvs[tri[0] as usize];
+            let uv1 = self.mesh.uvs[tri[1] as usize];
+            let uv2 = self.mesh.uvs[tri[2] as usize];
+            let u = b0 * uv0[0] + b1 * uv1[0] + b2 * uv2[0];
+            let v = b0 * uv0[1] + b1 * uv1[1] + b2 * uv2[1];
+            return sample_bilinear(tex, u, v);
+        }
+        mat.kd.unwrap_or([1.0; 3])
+    }
+
+    /// Colour (before quantisation) of one ray; 0 for background.
+    pub(super) fn shade(&self, ray: &Ray, h: &Option<Hit>) -> [f64; 3] {
+        let h = match h {
+            Some(h) => h,
+            None => return [0.0; 3],
+        };
+        let n = self.normals[h.id as usize].expect("hit triangles are not degenerate");
+        let d = &ray.d;
+        let l = dot(d, d).sqrt();
+        let dh = [d[0] / l, d[1] / l, d[2] / l];
+        let s = 0.5 + 0.5 * dot(&n, &dh).abs();
+        let a = self.albedo(h);
+        [a[0] * s, a[1] * s, a[2] * s]
+    }
+}
+
+/// SPEC 4.4 quantisation: `floor(255 clamp(c, 0, 1) + 0.5)`.
+#[inline]
+pub fn quantize(c: f64) -> u8 {
+    let c = if c > 1.0 {
+        1.0
+    } else if c >= 0.0 {
+        c
+    } else {
+        0.0
+    };
+    (255.0 * c + 0.5).floor() as u8
+}
+
+/// Bilinear `map_Kd` lookup at OBJ texture coordinates `(u, v)` (module doc:
+/// texel centres at half-integers, `v` flipped, repeat wrap, `u8 / 255`).
+pub fn sample_bilinear(tex: &Texture, u: f64, v: f64) -> [f64; 3] {
+    let (tw, th) = (tex.width as f64, tex.height as f64);
+    let x = u * tw - 0.5;
+    let y = (1.0 - v) * th - 0.5;
+    let x0 = x.floor();
+    let y0 = y.floor();
+    let fx = x - x0;
+    let fy = y - y0;
+    let c0 = x0.rem_euclid(tw) as usize;
+    let c1 = (x0 + 1.0).rem_euclid(tw) as usize;
+    let r0 = y0.rem_euclid(th) as usize;
+    let r1 = (y0 + 1.0).rem_euclid(th) as usize;
+    let t = |r: usize, c: usize, ch: usize| tex.rgb[3 * (r * tex.width + c) + ch] as f64 / 255.0;
+    let mut out = [0.0; 3];
+    for (ch, o) in out.iter_mut().enumerate() {
+        let top = (1.0 - fx) * t(r0, c0, ch) + fx * t(r0, c1, ch);
+        let bot = (1.0 - fx) * t(r1, c0, ch) + fx * t(r1, c1, ch);
+        *o = (1.0 - fy) * top + fy * bot;
+    }
+    out
+}
