@@ -15,6 +15,8 @@
 //! `gamma / sqrt(var + eps)`, bias `beta - mean * scale`), computed in the
 //! path's precision; the tolerances of the tests hold with it.
 
+pub mod conv;
+pub mod gemm;
 pub mod generate;
 pub mod layers;
 

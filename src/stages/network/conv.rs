@@ -1,0 +1,498 @@
+//! Convolution with BatchNorm folded in (SPEC 3): conv2d (PyTorch
+//! semantics) followed by an eval-mode BatchNorm (eps 1e-5), folded into the
+//! weights and a bias, with the residual add and ReLU fused.
+//!
+//! Layout: one sample at a time, channels-first (`C x H x W`, row-major).
+//! A convolution is the GEMM `out[Cout, Ho*Wo] = W[Cout, Cin*k*k] *
+//! cols[Cin*k*k, Ho*Wo]` on faer: a 1x1 stride-1 conv uses the input itself
+//! as `cols` (no copy), a 1x1 stride-2 conv a subsampled copy, other convs
+//! an im2col built in chunks of output rows (about [`IM2COL_LIMIT`]
+//! elements at once, so memory stays bounded for large inputs).
+//!
+//! Parallelism and determinism (SPEC 0): a convolution with enough output
+//! pixels is split into fixed column tiles ([`TILE_COLS`] pixels for 1x1,
+//! whole im2col chunks otherwise) whose boundaries depend only on the layer
+//! shape; each tile is one task (its own im2col chunk, kept in cache, then
+//! a sequential faer GEMM into its disjoint output columns; the tile is
+//! set to the bias before and gets residual + ReLU right after its GEMM,
+//! and the im2col chunk lives in a reused per-thread buffer). Smaller
+//! convolutions run one faer GEMM with faer's parallelism, which splits
+//! over output blocks only. Either way each output's reduction order is
+//! fixed, so the bits do not depend on the thread count (checked by the
+//! tests); every other loop is parallel over outputs with a sequential
+//! reduction, and nothing depends on the batch.
+
+use super::gemm::{gemm, gemm_raw, SharedOut};
+use crate::Real;
+use rayon::prelude::*;
+
+/// Target number of elements of one im2col chunk (about 1 MiB in f32).
+pub const IM2COL_LIMIT: usize = 1 << 18;
+
+/// Minimum number of output columns (pixels) per im2col chunk; a chunk
+/// holds at most `max(IM2COL_LIMIT, kk * (IM2COL_MIN_COLS + wo))` elements.
+pub const IM2COL_MIN_COLS: usize = 512;
+
+/// BatchNorm epsilon (PyTorch default).
+pub const BN_EPS: f64 = 1e-5;
+
+/// Output columns per tile of a 1x1 convolution run as independent tasks.
+pub const TILE_COLS: usize = 1024;
+
+/// Minimum number of tiles for the task-parallel path; below it one GEMM
+/// uses faer's own (output-block) parallelism.
+pub const MIN_TASKS: usize = 4;
+
+/// A convolution (no bias in the checkpoint) followed by an eval-mode
+/// BatchNorm, folded: `w' = w * g`, `b' = beta - mean * g` with
+/// `g = gamma / sqrt(var + eps)`, all computed in `T` from the f32
+/// checkpoint values.
+#[derive(Debug, Clone)]
+pub struct ConvBn<T> {
+    /// Input channels.
+    pub cin: usize,
+    /// Output channels.
+    pub cout: usize,
+    /// Square kernel size.
+    pub k: usize,
+    /// Stride.
+    pub stride: usize,
+    /// Zero padding on each side.
+    pub pad: usize,
+    /// Folded weights, `cout x (cin * k * k)` row-major.
+    pub w: Vec<T>,
+    /// Folded bias, `cout`.
+    pub b: Vec<T>,
+}
+
+impl<T: Real> ConvBn<T> {
+    /// Fold `conv_w` (`cout x cin x k x k`) with the BN parameters.
+    #[allow(clippy::too_many_arguments)]
+    pub fn fold(
+        cin: usize,
+        cout: usize,
+        k: usize,
+        stride: usize,
+        pad: usize,
+        conv_w: &[f32],
+        gamma: &[f32],
+        beta: &[f32],
+        mean: &[f32],
+        var: &[f32],
+    ) -> Self {
+        let kk = cin * k * k;
+        let mut w = vec![T::zero(); cout * kk];
+        let mut b = vec![T::zero(); cout];
+        let eps = T::from_f64(BN_EPS);
+        for c in 0..cout {
+            let g = T::from_f32(gamma[c]) / (T::from_f32(var[c]) + eps).sqrt();
+            b[c] = T::from_f32(beta[c]) - T::from_f32(mean[c]) * g;
+            for i in 0..kk {
+                w[c * kk + i] = T::from_f32(conv_w[c * kk + i]) * g;
+            }
+        }
+        ConvBn {
+            cin,
+            cout,
+            k,
+            stride,
+            pad,
+            w,
+            b,
+        }
+    }
+
+    /// Output spatial size for an `h x w` input.
+    pub fn out_size(&self, h: usize, w: usize) -> (usize, usize) {
+        (
+            (h + 2 * self.pad - self.k) / self.stride + 1,
+            (w + 2 * self.pad - self.k) / self.stride + 1,
+        )
+    }
+
+    /// Multiply-accumulates for an `h x w` input.
+    pub fn macs(&self, h: usize, w: usize) -> u64 {
+        let (ho, wo) = self.out_size(h, w);
+        (self.cout * self.cin * self.k * self.k * ho * wo) as u64
+    }
+
+    /// `relu?(conv(x) + b (+ residual))` for one sample `x` (`cin x h x w`);
+    /// `relu?(conv(x) + b (+ residual))` for one sample `x` (`cin x h x w`);
+    /// returns the `cout x ho x wo` output and its size. Strategy (module
+    /// doc): 1x1 convolutions multiply the input (or its stride-`s`
+    /// subsample) directly, others go through im2col chunks; either runs as
+    /// fixed output tiles when there are at least [`MIN_TASKS`] of them.
+    pub fn forward(
+        &self,
+        x: &[T],
+        h: usize,
+        w: usize,
+        residual: Option<&[T]>,
+        relu: bool,
+    ) -> (Vec<T>, usize, usize) {
+        let (ho, wo) = self.out_size(h, w);
+        let out = if self.k == 1 && self.pad == 0 {
+            if self.stride == 1 {
+                self.forward_1x1(x, ho * wo, residual, relu)
+            } else {
+                let sub = self.subsample(x, h, w, ho, wo);
+                self.forward_1x1(&sub, ho * wo, residual, relu)
+            }
+        } else {
+            self.forward_im2col(x, h, w, ho, wo, residual, relu)
+        };
+        (out, ho, wo)
+    }
+
+    /// The `cin x ho x wo` input of a 1x1 stride-`s` convolution: every
+    /// `s`-th pixel of every `s`-th row.
+    fn subsample(&self, x: &[T], h: usize, w: usize, ho: usize, wo: usize) -> Vec<T> {
+        let s = self.stride;
+        let hw = ho * wo;
+        let mut v = vec![T::zero(); self.cin * hw];
+        v.par_chunks_mut(hw).enumerate().for_each(|(c, dst)| {
+            let src = &x[c * h * w..(c + 1) * h * w];
+            for oy in 0..ho {
+                for ox in 0..wo {
+                    dst[oy * wo + ox] = src[oy * s * w + ox * s];
+                }
+            }
+        });
+        v
+    }
+
+    /// A 1x1 convolution as `W * src` (`src` is `cin x hw`): fixed column
+    /// tiles of [`TILE_COLS`] pixels, or one GEMM with faer's parallelism.
+    fn forward_1x1(&self, src: &[T], hw: usize, residual: Option<&[T]>, relu: bool) -> Vec<T> {
+        let kk = self.cin;
+        let ntasks = hw.div_ceil(TILE_COLS);
+        if ntasks >= MIN_TASKS {
+            return self.forward_tiles(
+                hw,
+                ntasks,
+                residual,
+                relu,
+                |t| {
+                    let c0 = t * TILE_COLS;
+                    (c0, (hw - c0).min(TILE_COLS))
+                },
+                |_, c0, n, out| {
+                    // SAFETY: (forward_tiles) `out` is this tile's first output
+                    // column; the tile writes only columns c0..c0+n of each row.
+                    unsafe {
+                        gemm_raw(
+                            self.cout,
+                            n,
+                            kk,
+                            &self.w,
+                            kk,
+                            &src[c0..],
+                            hw,
+                            out,
+                            hw,
+                            faer::Par::Seq,
+                        )
+                    }
+                },
+            );
+        }
+        self.forward_whole(hw, residual, relu, |out| {
+            gemm(self.cout, hw, kk, &self.w, kk, src, hw, out, hw);
+        })
+    }
+
+    /// A `k x k` (or padded) convolution through im2col chunks of whole
+    /// output rows: one task per chunk when there are at least
+    /// [`MIN_TASKS`], else the chunks in turn, each one GEMM with faer's
+    /// parallelism.
+    #[allow(clippy::too_many_arguments)]
+    fn forward_im2col(
+        &self,
+        x: &[T],
+        h: usize,
+        w: usize,
+        ho: usize,
+        wo: usize,
+        residual: Option<&[T]>,
+        relu: bool,
+    ) -> Vec<T> {
+        let hw = ho * wo;
+        let kk = self.cin * self.k * self.k;
+        // Chunks of about IM2COL_LIMIT elements (cache-sized), but at
+        // least IM2COL_MIN_COLS output columns so each GEMM stays large.
+        let rows_per_chunk = (IM2COL_LIMIT / (kk * wo))
+            .max(IM2COL_MIN_COLS.div_ceil(wo))
+            .clamp(1, ho);
+        let nchunks = ho.div_ceil(rows_per_chunk);
+        if nchunks >= MIN_TASKS {
+            // Each task builds its own im2col chunk (in a reused per-thread
+            // buffer, kept in cache) and runs a sequential GEMM into its
+            // columns.
+            return self.forward_tiles(
+                hw,
+                nchunks,
+                residual,
+                relu,
+                |t| {
+                    let r0 = t * rows_per_chunk;
+                    let r1 = (r0 + rows_per_chunk).min(ho);
+                    (r0 * wo, (r1 - r0) * wo)
+                },
+                |_, c0, n, out| {
+                    let (r0, r1) = (c0 / wo, c0 / wo + n / wo);
+                    with_scratch::<T, _>(kk * n, |cols| {
+                        self.im2col(x, h, w, wo, r0, r1, cols, false);
+                        // SAFETY: (forward_tiles) `out` is this task's first
+                        // output column; it writes only columns r0*wo..r1*wo.
+                        unsafe {
+                            gemm_raw(
+                                self.cout,
+                                n,
+                                kk,
+                                &self.w,
+                                kk,
+                                cols,
+                                n,
+                                out,
+                                hw,
+                                faer::Par::Seq,
+                            )
+                        }
+                    });
+                },
+            );
+        }
+        self.forward_whole(hw, residual, relu, |out| {
+            let mut cols = vec![T::zero(); kk * rows_per_chunk * wo];
+            let mut r0 = 0;
+            while r0 < ho {
+                let r1 = (r0 + rows_per_chunk).min(ho);
+                let n = (r1 - r0) * wo;
+                self.im2col(x, h, w, wo, r0, r1, &mut cols[..kk * n], true);
+                gemm(
+                    self.cout,
+                    n,
+                    kk,
+                    &self.w,
+                    kk,
+                    &cols[..kk * n],
+                    n,
+                    &mut out[r0 * wo..],
+                    hw,
+                );
+                r0 = r1;
+            }
+        })
+    }
+
+    /// The task-parallel path: `ntasks` disjoint column tiles
+    /// (`tile(t) = (c0, n)`, shape-only boundaries covering `0..hw`), each
+    /// set to the bias, accumulated by `gemm(t, c0, n, out + c0)`, then
+    /// finished (residual, ReLU) while still in cache: the same per-element
+    /// operations in the same order as [`ConvBn::forward_whole`].
+    #[allow(clippy::too_many_arguments)]
+    fn forward_tiles(
+        &self,
+        hw: usize,
+        ntasks: usize,
+        residual: Option<&[T]>,
+        relu: bool,
+        tile: impl Fn(usize) -> (usize, usize) + Sync,
+        gemm: impl Fn(usize, usize, usize, *mut T) + Sync,
+    ) -> Vec<T> {
+        // Uninitialised storage: every element is written (tile by tile by
+        // `tile_init`) before `set_len`.
+        let len = self.cout * hw;
+        let mut out: Vec<T> = Vec::with_capacity(len);
+        let optr = SharedOut(out.as_mut_ptr());
+        (0..ntasks).into_par_iter().for_each(|t| {
+            let (c0, n) = tile(t);
+            self.tile_init(optr, hw, c0, n);
+            gemm(t, c0, n, optr.at(c0));
+            self.tile_finish(optr, hw, c0, n, residual, relu);
+        });
+        // SAFETY: the tiles cover every column of every output row, so all
+        // `len` elements were written by `tile_init`.
+        unsafe { out.set_len(len) };
+        out
+    }
+
+    /// Set columns `c0..c0+n` of every output row to the bias. The tile is
+    /// inside the output and written by this task only.
+    fn tile_init(&self, optr: SharedOut<T>, hw: usize, c0: usize, n: usize) {
+        for (co, &b) in self.b.iter().enumerate() {
+            let p = optr.at(co * hw + c0);
+            for i in 0..n {
+                // SAFETY: see above; raw writes, so no reference to the not
+                // yet initialised elements is formed.
+                unsafe { p.add(i).write(b) };
+            }
+        }
+    }
+
+    /// Residual and ReLU on columns `c0..c0+n` of every (initialised)
+    /// output row; the tile is written by this task only.
+    fn tile_finish(
+        &self,
+        optr: SharedOut<T>,
+        hw: usize,
+        c0: usize,
+        n: usize,
+        residual: Option<&[T]>,
+        relu: bool,
+    ) {
+        if residual.is_none() && !relu {
+            return;
+        }
+        for co in 0..self.cout {
+            // SAFETY: see above.
+            let row = unsafe { std::slice::from_raw_parts_mut(optr.at(co * hw + c0), n) };
+            finish_row(
+                row,
+                residual.map(|r| &r[co * hw + c0..co * hw + c0 + n]),
+                relu,
+            );
+        }
+    }
+
+    /// The whole-output path: bias, `gemm(out)`, then residual and ReLU.
+    fn forward_whole(
+        &self,
+        hw: usize,
+        residual: Option<&[T]>,
+        relu: bool,
+        gemm: impl FnOnce(&mut [T]),
+    ) -> Vec<T> {
+        let mut out = vec![T::zero(); self.cout * hw];
+        out.par_chunks_mut(hw)
+            .zip(self.b.par_iter())
+            .for_each(|(row, &b)| row.fill(b));
+        gemm(&mut out);
+        if residual.is_some() || relu {
+            epilogue(&mut out, hw, residual, relu);
+        }
+        out
+    }
+
+    /// im2col of output rows `r0..r1` into `cols` (`kk x (r1-r0)*wo`).
+    #[allow(clippy::too_many_arguments)]
+    fn im2col(
+        &self,
+        x: &[T],
+        h: usize,
+        w: usize,
+        wo: usize,
+        r0: usize,
+        r1: usize,
+        cols: &mut [T],
+        parallel: bool,
+    ) {
+        let n = (r1 - r0) * wo;
+        let (k, s, p) = (self.k, self.stride, self.pad);
+        // Valid output columns for kernel column kx: 0 <= ox*s + kx - p < w.
+        let col_range = |kx: usize| -> (usize, usize) {
+            let lo = if p > kx { (p - kx).div_ceil(s) } else { 0 };
+            let hi = if w + p > kx {
+                ((w - 1 + p - kx) / s + 1).min(wo)
+            } else {
+                0
+            };
+            (lo.min(wo), hi.max(lo.min(wo)))
+        };
+        let fill = |(r, dst): (usize, &mut [T])| {
+            let ci = r / (k * k);
+            let ky = (r / k) % k;
+            let kx = r % k;
+            let (lo, hi) = col_range(kx);
+            let src = &x[ci * h * w..(ci + 1) * h * w];
+            for oy in r0..r1 {
+                let row = &mut dst[(oy - r0) * wo..(oy - r0 + 1) * wo];
+                let iy = (oy * s + ky) as isize - p as isize;
+                if iy < 0 || iy >= h as isize {
+                    row.fill(T::zero());
+                    continue;
+                }
+                let srow = &src[iy as usize * w..(iy as usize + 1) * w];
+                row[..lo].fill(T::zero());
+                row[hi..].fill(T::zero());
+                if hi > lo {
+                    let x0 = lo * s + kx - p;
+                    if s == 1 {
+                        row[lo..hi].copy_from_slice(&srow[x0..x0 + (hi - lo)]);
+                    } else if s == 2 {
+                        // Pairs (even, odd) then the last even element: a
+                        // bounds-check-free gather the compiler vectorises.
+                        let cnt = hi - lo;
+                        let src = &srow[x0..x0 + 2 * (cnt - 1) + 1];
+                        let dst = &mut row[lo..hi];
+                        for (d, pair) in dst[..cnt - 1].iter_mut().zip(src.chunks_exact(2)) {
+                            *d = pair[0];
+                        }
+                        dst[cnt - 1] = src[2 * (cnt - 1)];
+                    } else {
+                        for (d, &v) in row[lo..hi].iter_mut().zip(srow[x0..].iter().step_by(s)) {
+                            *d = v;
+                        }
+                    }
+                }
+            }
+        };
+        if parallel {
+            cols.par_chunks_mut(n).enumerate().for_each(fill);
+        } else {
+            cols.chunks_mut(n).enumerate().for_each(fill);
+        }
+    }
+}
+
+/// `row = relu?(row (+ res))`, elementwise in index order.
+fn finish_row<T: Real>(row: &mut [T], res: Option<&[T]>, relu: bool) {
+    if let Some(r) = res {
+        for (v, &rv) in row.iter_mut().zip(r) {
+            *v += rv;
+        }
+    }
+    if relu {
+        let z = T::zero();
+        for v in row.iter_mut() {
+            // NaN (and -0.0) pass through (as in torch.relu); validated
+            // inputs never produce a NaN, and the outputs are checked
+            // finite. A select, not a branch, so the loop vectorises.
+            *v = if *v < z { z } else { *v };
+        }
+    }
+}
+
+/// `out[c, :] = relu?(out[c, :] (+ residual[c, :]))`, parallel over
+/// channels.
+fn epilogue<T: Real>(out: &mut [T], hw: usize, residual: Option<&[T]>, relu: bool) {
+    out.par_chunks_mut(hw).enumerate().for_each(|(c, row)| {
+        finish_row(row, residual.map(|r| &r[c * hw..(c + 1) * hw]), relu);
+    });
+}
+
+thread_local! {
+    /// Per-thread im2col scratch (8-byte aligned storage), reused across
+    /// tasks and layers so chunks are not reallocated and page-faulted.
+    static SCRATCH: std::cell::RefCell<Vec<f64>> = const { std::cell::RefCell::new(Vec::new()) };
+}
+
+/// Run `f` on a scratch slice of `len` elements of `T` (stale contents:
+/// the caller overwrites every element before reading). Falls back to a
+/// fresh zeroed buffer if the thread's scratch is already borrowed.
+fn with_scratch<T: Real, R>(len: usize, f: impl FnOnce(&mut [T]) -> R) -> R {
+    const { assert!(std::mem::size_of::<T>() <= 8 && std::mem::align_of::<T>() <= 8) };
+    SCRATCH.with(|cell| match cell.try_borrow_mut() {
+        Ok(mut buf) => {
+            let need = (len * std::mem::size_of::<T>()).div_ceil(8);
+            if buf.len() < need {
+                buf.resize(need, 0.0);
+            }
+            // SAFETY: the f64 storage is 8-aligned and covers `len` values
+            // of `T` (f32 or f64: every bit pattern is a valid value).
+            let s = unsafe { std::slice::from_raw_parts_mut(buf.as_mut_ptr() as *mut T, len) };
+            f(s)
+        }
+        Err(_) => f(&mut vec![T::zero(); len]),
+    })
+}
