@@ -24,6 +24,85 @@ pub const MAX_VALUES: u64 = 1 << 22;
 /// Maximum size of `data.pkl` in bytes.
 pub const MAX_PICKLE_BYTES: u64 = 1 << 28;
 
+/// The pickle opcodes the interpreter accepts (names as in CPython's
+/// `pickletools`); every other byte is an error.
+mod op {
+    /// `PROTO n`: protocol version.
+    pub const PROTO: u8 = 0x80;
+    /// `FRAME n`: 8-byte frame length hint.
+    pub const FRAME: u8 = 0x95;
+    /// End of the pickle: the top of the stack is the result.
+    pub const STOP: u8 = b'.';
+    /// Push a mark.
+    pub const MARK: u8 = b'(';
+    /// Push `{}`.
+    pub const EMPTY_DICT: u8 = b'}';
+    /// Push `[]`.
+    pub const EMPTY_LIST: u8 = b']';
+    /// Push `()`.
+    pub const EMPTY_TUPLE: u8 = b')';
+    /// Push `None`.
+    pub const NONE: u8 = b'N';
+    /// Push `True`.
+    pub const NEWTRUE: u8 = 0x88;
+    /// Push `False`.
+    pub const NEWFALSE: u8 = 0x89;
+    /// Tuple of the items above the mark.
+    pub const TUPLE: u8 = b't';
+    /// Tuple of the top item.
+    pub const TUPLE1: u8 = 0x85;
+    /// Tuple of the top two items.
+    pub const TUPLE2: u8 = 0x86;
+    /// Tuple of the top three items.
+    pub const TUPLE3: u8 = 0x87;
+    /// Dict of the key/value pairs above the mark.
+    pub const DICT: u8 = b'd';
+    /// List of the items above the mark.
+    pub const LIST: u8 = b'l';
+    /// Store the top in the memo (1-byte index).
+    pub const BINPUT: u8 = b'q';
+    /// Store the top in the memo (4-byte index).
+    pub const LONG_BINPUT: u8 = b'r';
+    /// Store the top in the memo at the next index.
+    pub const MEMOIZE: u8 = 0x94;
+    /// Push a memo entry (1-byte index).
+    pub const BINGET: u8 = b'h';
+    /// Push a memo entry (4-byte index).
+    pub const LONG_BINGET: u8 = b'j';
+    /// UTF-8 string, 4-byte length.
+    pub const BINUNICODE: u8 = b'X';
+    /// UTF-8 string, 1-byte length.
+    pub const SHORT_BINUNICODE: u8 = 0x8c;
+    /// `module\nname\n` global.
+    pub const GLOBAL: u8 = b'c';
+    /// Global from the two strings on the stack.
+    pub const STACK_GLOBAL: u8 = 0x93;
+    /// Unsigned 1-byte integer.
+    pub const BININT1: u8 = b'K';
+    /// Unsigned 2-byte integer.
+    pub const BININT2: u8 = b'M';
+    /// Signed 4-byte integer.
+    pub const BININT: u8 = b'J';
+    /// Little-endian two's complement integer of `n <= 8` bytes.
+    pub const LONG1: u8 = 0x8a;
+    /// Big-endian `f64`.
+    pub const BINFLOAT: u8 = b'G';
+    /// Persistent id from the stack (a storage).
+    pub const BINPERSID: u8 = b'Q';
+    /// Call the callable below the top with the top tuple.
+    pub const REDUCE: u8 = b'R';
+    /// Set an object's state (accepted, ignored).
+    pub const BUILD: u8 = b'b';
+    /// `d[k] = v`.
+    pub const SETITEM: u8 = b's';
+    /// `d[k] = v` for the pairs above the mark.
+    pub const SETITEMS: u8 = b'u';
+    /// `l.append(v)`.
+    pub const APPEND: u8 = b'a';
+    /// `l.extend(items above the mark)`.
+    pub const APPENDS: u8 = b'e';
+}
+
 #[derive(Debug, Clone, Copy, PartialEq)]
 enum StorageType {
     F32,
@@ -342,173 +421,234 @@ impl<'a> Machine<'a> {
         }
     }
 
+    /// Run the pickle to its `STOP`; the value left on the stack.
     fn run(&mut self) -> Result<Value> {
         loop {
-            let op = self.u8()?;
-            match op {
-                0x80 => {
-                    let p = self.u8()?;
-                    if p > 5 {
-                        return Err(self.err(format!("pickle protocol {p}")));
-                    }
-                }
-                0x95 => {
-                    self.take(8)?; // FRAME: length hint only
-                }
-                b'.' => {
-                    let v = self.pop()?;
-                    return Ok(v);
-                }
-                b'(' => {
-                    if self.marks.len() as u64 > self.max_depth as u64 * 4 {
-                        return Err(self.err("too many MARKs"));
-                    }
-                    self.marks.push(self.stack.len());
-                }
-                b'}' => self.push(Value::Dict(Vec::new(), 1))?,
-                b']' => self.push(Value::List(Vec::new(), 1))?,
-                b')' => self.push(Value::Tuple(Vec::new(), 1))?,
-                b'N' => self.push(Value::None)?,
-                0x88 => self.push(Value::Bool(true))?,
-                0x89 => self.push(Value::Bool(false))?,
-                b't' => {
-                    let items = self.pop_mark()?;
-                    self.tuple(items)?;
-                }
-                0x85..=0x87 => {
-                    let n = (op - 0x84) as usize;
-                    let mut items = Vec::with_capacity(n);
-                    for _ in 0..n {
-                        items.push(self.pop()?);
-                    }
-                    items.reverse();
-                    self.tuple(items)?;
-                }
-                b'd' => {
-                    let items = self.pop_mark()?;
-                    self.push(Value::Dict(Vec::new(), 1))?;
-                    self.set_items(items)?;
-                }
-                b'l' => {
-                    let items = self.pop_mark()?;
-                    self.push(Value::List(Vec::new(), 1))?;
-                    self.append(items)?;
-                }
-                b'q' => {
-                    let i = self.u8()? as u32;
-                    self.memo_put(i)?;
-                }
-                b'r' => {
-                    let i = self.u32()?;
-                    self.memo_put(i)?;
-                }
-                0x94 => {
-                    let i = self.memo.len() as u32;
-                    self.memo_put(i)?;
-                }
-                b'h' => {
-                    let i = self.u8()? as u32;
-                    self.memo_get(i)?;
-                }
-                b'j' => {
-                    let i = self.u32()?;
-                    self.memo_get(i)?;
-                }
-                b'X' | 0x8c => {
-                    let n = if op == b'X' {
-                        self.u32()? as usize
-                    } else {
-                        self.u8()? as usize
-                    };
-                    let b = self.take(n)?;
-                    let s = std::str::from_utf8(b).map_err(|_| self.err("string is not UTF-8"))?;
-                    self.push(Value::Str(s.to_string()))?;
-                }
-                b'c' => {
-                    let m = self.line()?;
-                    let n = self.line()?;
-                    let g = self.global(&m, &n)?;
-                    self.push(g)?;
-                }
-                0x93 => {
-                    let n = self.pop()?;
-                    let m = self.pop()?;
-                    let (Value::Str(m), Value::Str(n)) = (m, n) else {
-                        return Err(self.err("STACK_GLOBAL needs two strings"));
-                    };
-                    let g = self.global(&m, &n)?;
-                    self.push(g)?;
-                }
-                b'K' => {
-                    let v = self.u8()? as i64;
-                    self.push(Value::Int(v))?;
-                }
-                b'M' => {
-                    let b = self.take(2)?;
-                    let v = u16::from_le_bytes([b[0], b[1]]) as i64;
-                    self.push(Value::Int(v))?;
-                }
-                b'J' => {
-                    let v = self.u32()? as i32 as i64;
-                    self.push(Value::Int(v))?;
-                }
-                0x8a => {
-                    let n = self.u8()? as usize;
-                    if n > 8 {
-                        return Err(self.err("LONG1 integer wider than 64 bits"));
-                    }
-                    let b = self.take(n)?;
-                    let mut buf = if b.last().is_some_and(|&x| x & 0x80 != 0) {
-                        [0xffu8; 8]
-                    } else {
-                        [0u8; 8]
-                    };
-                    buf[..n].copy_from_slice(b);
-                    self.push(Value::Int(i64::from_le_bytes(buf)))?;
-                }
-                b'G' => {
-                    let b = self.take(8)?;
-                    let v = f64::from_be_bytes(b.try_into().expect("8"));
-                    self.push(Value::Float(v))?;
-                }
-                b'Q' => {
-                    let pid = self.pop()?;
-                    let s = self.persistent(pid)?;
-                    self.push(s)?;
-                }
-                b'R' => {
-                    let args = self.pop()?;
-                    let f = self.pop()?;
-                    let v = self.reduce(f, args)?;
-                    self.push(v)?;
-                }
-                b'b' => {
-                    let _state = self.pop()?;
-                    match self.stack.last() {
-                        Some(Value::Dict(..)) | Some(Value::Tensor(_)) => {}
-                        _ => return Err(self.err("BUILD on an unexpected object")),
-                    }
-                }
-                b's' => {
-                    let v = self.pop()?;
-                    let k = self.pop()?;
-                    self.set_items(vec![k, v])?;
-                }
-                b'u' => {
-                    let items = self.pop_mark()?;
-                    self.set_items(items)?;
-                }
-                b'a' => {
-                    let v = self.pop()?;
-                    self.append(vec![v])?;
-                }
-                b'e' => {
-                    let items = self.pop_mark()?;
-                    self.append(items)?;
-                }
-                other => return Err(self.err(format!("unsupported pickle opcode 0x{other:02x}"))),
+            let code = self.u8()?;
+            if let Some(v) = self.step(code)? {
+                return Ok(v);
             }
         }
+    }
+
+    /// One opcode; `Some(value)` at `STOP`.
+    fn step(&mut self, code: u8) -> Result<Option<Value>> {
+        match code {
+            op::STOP => return self.pop().map(Some),
+            op::PROTO | op::FRAME => self.header(code)?,
+            op::MARK
+            | op::EMPTY_DICT
+            | op::EMPTY_LIST
+            | op::EMPTY_TUPLE
+            | op::TUPLE
+            | op::TUPLE1
+            | op::TUPLE2
+            | op::TUPLE3
+            | op::DICT
+            | op::LIST
+            | op::SETITEM
+            | op::SETITEMS
+            | op::APPEND
+            | op::APPENDS
+            | op::BUILD => self.container(code)?,
+            op::BINPUT | op::LONG_BINPUT | op::MEMOIZE | op::BINGET | op::LONG_BINGET => {
+                self.memo_op(code)?
+            }
+            op::NONE
+            | op::NEWTRUE
+            | op::NEWFALSE
+            | op::BININT1
+            | op::BININT2
+            | op::BININT
+            | op::LONG1
+            | op::BINFLOAT
+            | op::BINUNICODE
+            | op::SHORT_BINUNICODE => self.scalar(code)?,
+            op::GLOBAL | op::STACK_GLOBAL | op::BINPERSID | op::REDUCE => self.object(code)?,
+            other => return Err(self.err(format!("unsupported pickle opcode 0x{other:02x}"))),
+        }
+        Ok(None)
+    }
+
+    /// `PROTO` (protocol <= 5) and `FRAME` (a length hint, skipped).
+    fn header(&mut self, code: u8) -> Result<()> {
+        if code == op::PROTO {
+            let p = self.u8()?;
+            if p > 5 {
+                return Err(self.err(format!("pickle protocol {p}")));
+            }
+        } else {
+            self.take(8)?;
+        }
+        Ok(())
+    }
+
+    /// Marks, containers and their filling (`BUILD` keeps the object).
+    fn container(&mut self, code: u8) -> Result<()> {
+        match code {
+            op::MARK => {
+                if self.marks.len() as u64 > self.max_depth as u64 * 4 {
+                    return Err(self.err("too many MARKs"));
+                }
+                self.marks.push(self.stack.len());
+            }
+            op::EMPTY_DICT => self.push(Value::Dict(Vec::new(), 1))?,
+            op::EMPTY_LIST => self.push(Value::List(Vec::new(), 1))?,
+            op::EMPTY_TUPLE => self.push(Value::Tuple(Vec::new(), 1))?,
+            op::TUPLE => {
+                let items = self.pop_mark()?;
+                self.tuple(items)?;
+            }
+            op::TUPLE1 | op::TUPLE2 | op::TUPLE3 => {
+                let n = (code - op::TUPLE1 + 1) as usize;
+                let mut items = Vec::with_capacity(n);
+                for _ in 0..n {
+                    items.push(self.pop()?);
+                }
+                items.reverse();
+                self.tuple(items)?;
+            }
+            op::DICT => {
+                let items = self.pop_mark()?;
+                self.push(Value::Dict(Vec::new(), 1))?;
+                self.set_items(items)?;
+            }
+            op::LIST => {
+                let items = self.pop_mark()?;
+                self.push(Value::List(Vec::new(), 1))?;
+                self.append(items)?;
+            }
+            op::BUILD => {
+                let _state = self.pop()?;
+                match self.stack.last() {
+                    Some(Value::Dict(..)) | Some(Value::Tensor(_)) => {}
+                    _ => return Err(self.err("BUILD on an unexpected object")),
+                }
+            }
+            op::SETITEM => {
+                let v = self.pop()?;
+                let k = self.pop()?;
+                self.set_items(vec![k, v])?;
+            }
+            op::SETITEMS => {
+                let items = self.pop_mark()?;
+                self.set_items(items)?;
+            }
+            op::APPEND => {
+                let v = self.pop()?;
+                self.append(vec![v])?;
+            }
+            op::APPENDS => {
+                let items = self.pop_mark()?;
+                self.append(items)?;
+            }
+            _ => unreachable!("container opcodes only"),
+        }
+        Ok(())
+    }
+
+    /// Memo stores (`BINPUT`, `LONG_BINPUT`, `MEMOIZE`) and loads
+    /// (`BINGET`, `LONG_BINGET`).
+    fn memo_op(&mut self, code: u8) -> Result<()> {
+        match code {
+            op::BINPUT => {
+                let i = self.u8()? as u32;
+                self.memo_put(i)
+            }
+            op::LONG_BINPUT => {
+                let i = self.u32()?;
+                self.memo_put(i)
+            }
+            op::MEMOIZE => {
+                let i = self.memo.len() as u32;
+                self.memo_put(i)
+            }
+            op::BINGET => {
+                let i = self.u8()? as u32;
+                self.memo_get(i)
+            }
+            op::LONG_BINGET => {
+                let i = self.u32()?;
+                self.memo_get(i)
+            }
+            _ => unreachable!("memo opcodes only"),
+        }
+    }
+
+    /// `None`, booleans, integers, floats and strings.
+    fn scalar(&mut self, code: u8) -> Result<()> {
+        let v = match code {
+            op::NONE => Value::None,
+            op::NEWTRUE => Value::Bool(true),
+            op::NEWFALSE => Value::Bool(false),
+            op::BININT1 => Value::Int(self.u8()? as i64),
+            op::BININT2 => {
+                let b = self.take(2)?;
+                Value::Int(u16::from_le_bytes([b[0], b[1]]) as i64)
+            }
+            op::BININT => Value::Int(self.u32()? as i32 as i64),
+            op::LONG1 => {
+                let n = self.u8()? as usize;
+                if n > 8 {
+                    return Err(self.err("LONG1 integer wider than 64 bits"));
+                }
+                let b = self.take(n)?;
+                let mut buf = if b.last().is_some_and(|&x| x & 0x80 != 0) {
+                    [0xffu8; 8]
+                } else {
+                    [0u8; 8]
+                };
+                buf[..n].copy_from_slice(b);
+                Value::Int(i64::from_le_bytes(buf))
+            }
+            op::BINFLOAT => {
+                let b = self.take(8)?;
+                Value::Float(f64::from_be_bytes(b.try_into().expect("8")))
+            }
+            op::BINUNICODE | op::SHORT_BINUNICODE => {
+                let n = if code == op::BINUNICODE {
+                    self.u32()? as usize
+                } else {
+                    self.u8()? as usize
+                };
+                let b = self.take(n)?;
+                let s = std::str::from_utf8(b).map_err(|_| self.err("string is not UTF-8"))?;
+                Value::Str(s.to_string())
+            }
+            _ => unreachable!("scalar opcodes only"),
+        };
+        self.push(v)
+    }
+
+    /// Globals (`GLOBAL`, `STACK_GLOBAL`), persistent ids (`BINPERSID`) and
+    /// calls (`REDUCE`), all restricted to the known data constructors.
+    fn object(&mut self, code: u8) -> Result<()> {
+        let v = match code {
+            op::GLOBAL => {
+                let m = self.line()?;
+                let n = self.line()?;
+                self.global(&m, &n)?
+            }
+            op::STACK_GLOBAL => {
+                let n = self.pop()?;
+                let m = self.pop()?;
+                let (Value::Str(m), Value::Str(n)) = (m, n) else {
+                    return Err(self.err("STACK_GLOBAL needs two strings"));
+                };
+                self.global(&m, &n)?
+            }
+            op::BINPERSID => {
+                let pid = self.pop()?;
+                self.persistent(pid)?
+            }
+            op::REDUCE => {
+                let args = self.pop()?;
+                let f = self.pop()?;
+                self.reduce(f, args)?
+            }
+            _ => unreachable!("object opcodes only"),
+        };
+        self.push(v)
     }
 }
 
@@ -653,28 +793,7 @@ pub fn read_torch_zip_limited(
 ) -> Result<Vec<(String, AnyTensor)>> {
     let mut zip = zip::ZipArchive::new(std::io::Cursor::new(bytes))
         .map_err(|e| Error::format(origin, format!("invalid zip: {e}")))?;
-    let mut pkl = None;
-    for i in 0..zip.len() {
-        let name = match zip.name_for_index(i) {
-            Some(Ok(n)) => n.to_string(),
-            _ => {
-                return Err(Error::format(
-                    origin,
-                    format!("zip entry {i} has an invalid name"),
-                ))
-            }
-        };
-        if let Some(prefix) = name.strip_suffix("data.pkl") {
-            if prefix.is_empty()
-                || (prefix.ends_with('/') && !prefix[..prefix.len() - 1].contains('/'))
-            {
-                pkl = Some((name.clone(), prefix.to_string()));
-                break;
-            }
-        }
-    }
-    let (pkl_name, prefix) =
-        pkl.ok_or_else(|| Error::format(origin, "zip holds no data.pkl: not a torch.save file"))?;
+    let (pkl_name, prefix) = find_data_pkl(&mut zip, origin)?;
     let data = read_entry(
         &mut zip,
         &pkl_name,
@@ -710,91 +829,130 @@ pub fn read_torch_zip_limited(
                 ),
             ));
         }
-        // Bounds: the last element addressed must lie inside the storage.
-        let mut count: u64 = 1;
-        let mut last = t.offset;
-        for (&s, &st) in t.size.iter().zip(&t.stride) {
-            count = count
-                .checked_mul(s)
-                .ok_or_else(|| Error::format(origin, format!("tensor {name}: size overflows")))?;
-            if s > 0 {
-                last = (s - 1)
-                    .checked_mul(st)
-                    .and_then(|x| x.checked_add(last))
-                    .ok_or_else(|| {
-                        Error::format(origin, format!("tensor {name}: stride overflows"))
-                    })?;
-            }
-        }
-        Limits::check(
-            format!("{origin}: elements of tensor {name}"),
-            limits.max_tensor_elements,
-            count,
-        )?;
-        if count > 0 && last >= t.numel {
-            return Err(Error::format(
-                origin,
-                format!(
-                    "tensor {name}: addresses element {last} of a storage of {}",
-                    t.numel
-                ),
-            ));
-        }
-        let shape: Vec<usize> = t.size.iter().map(|&s| s as usize).collect();
-        let eb = t.dtype.bytes() as usize;
-        // Element indices in row-major order of `size`.
-        let mut idx = Vec::with_capacity(count as usize);
-        if count > 0 {
-            let nd = t.size.len();
-            let mut cur = vec![0u64; nd];
-            loop {
-                let off = t.offset + cur.iter().zip(&t.stride).map(|(a, b)| a * b).sum::<u64>();
-                idx.push(off as usize);
-                let mut d = nd;
-                loop {
-                    if d == 0 {
-                        break;
-                    }
-                    d -= 1;
-                    cur[d] += 1;
-                    if cur[d] < t.size[d] {
-                        break;
-                    }
-                    cur[d] = 0;
-                    if d == 0 {
-                        d = usize::MAX;
-                        break;
-                    }
-                }
-                if d == usize::MAX || nd == 0 {
-                    break;
-                }
-            }
-        }
-        let at = |i: usize| &raw[i * eb..(i + 1) * eb];
-        let tensor = match t.dtype {
-            StorageType::F32 => AnyTensor::F32(Tensor::from_vec(
-                &shape,
-                idx.iter()
-                    .map(|&i| f32::from_le_bytes(at(i).try_into().expect("4")))
-                    .collect(),
-            )?),
-            StorageType::F64 => AnyTensor::F64(Tensor::from_vec(
-                &shape,
-                idx.iter()
-                    .map(|&i| f64::from_le_bytes(at(i).try_into().expect("8")))
-                    .collect(),
-            )?),
-            StorageType::I64 => AnyTensor::I64(Tensor::from_vec(
-                &shape,
-                idx.iter()
-                    .map(|&i| i64::from_le_bytes(at(i).try_into().expect("8")))
-                    .collect(),
-            )?),
-        };
-        out.push((name, tensor));
+        let count = checked_count(&t, &name, origin, limits)?;
+        let idx = element_indices(&t, count);
+        out.push((name, gather(&t, raw, &idx)?));
     }
     Ok(out)
+}
+
+/// The `data.pkl` entry (at the top level or one folder deep) and its
+/// folder prefix (`""` or `"<prefix>/"`).
+fn find_data_pkl<R: std::io::Read + std::io::Seek>(
+    zip: &mut zip::ZipArchive<R>,
+    origin: &str,
+) -> Result<(String, String)> {
+    for i in 0..zip.len() {
+        let name = match zip.name_for_index(i) {
+            Some(Ok(n)) => n.to_string(),
+            _ => {
+                return Err(Error::format(
+                    origin,
+                    format!("zip entry {i} has an invalid name"),
+                ))
+            }
+        };
+        if let Some(prefix) = name.strip_suffix("data.pkl") {
+            if prefix.is_empty()
+                || (prefix.ends_with('/') && !prefix[..prefix.len() - 1].contains('/'))
+            {
+                return Ok((name.clone(), prefix.to_string()));
+            }
+        }
+    }
+    Err(Error::format(
+        origin,
+        "zip holds no data.pkl: not a torch.save file",
+    ))
+}
+
+/// The element count of `t` (within the tensor limit) after checking that
+/// the last element addressed lies inside its storage.
+fn checked_count(t: &TensorRef, name: &str, origin: &str, limits: &Limits) -> Result<u64> {
+    let mut count: u64 = 1;
+    let mut last = t.offset;
+    for (&s, &st) in t.size.iter().zip(&t.stride) {
+        count = count
+            .checked_mul(s)
+            .ok_or_else(|| Error::format(origin, format!("tensor {name}: size overflows")))?;
+        if s > 0 {
+            last = (s - 1)
+                .checked_mul(st)
+                .and_then(|x| x.checked_add(last))
+                .ok_or_else(|| Error::format(origin, format!("tensor {name}: stride overflows")))?;
+        }
+    }
+    Limits::check(
+        format!("{origin}: elements of tensor {name}"),
+        limits.max_tensor_elements,
+        count,
+    )?;
+    if count > 0 && last >= t.numel {
+        return Err(Error::format(
+            origin,
+            format!(
+                "tensor {name}: addresses element {last} of a storage of {}",
+                t.numel
+            ),
+        ));
+    }
+    Ok(count)
+}
+
+/// Storage element indices of `t` in row-major order of its `size`
+/// (`count` elements, already checked to lie inside the storage).
+fn element_indices(t: &TensorRef, count: u64) -> Vec<usize> {
+    let mut idx = Vec::with_capacity(count as usize);
+    if count == 0 {
+        return idx;
+    }
+    let nd = t.size.len();
+    let mut cur = vec![0u64; nd];
+    loop {
+        let off = t.offset + cur.iter().zip(&t.stride).map(|(a, b)| a * b).sum::<u64>();
+        idx.push(off as usize);
+        // Odometer increment, last axis fastest; done when it wraps.
+        let mut d = nd;
+        loop {
+            if d == 0 {
+                return idx;
+            }
+            d -= 1;
+            cur[d] += 1;
+            if cur[d] < t.size[d] {
+                break;
+            }
+            cur[d] = 0;
+        }
+    }
+}
+
+/// Decode the little-endian elements `idx` of `raw` into a tensor of
+/// `t`'s shape and type.
+fn gather(t: &TensorRef, raw: &[u8], idx: &[usize]) -> Result<AnyTensor> {
+    let shape: Vec<usize> = t.size.iter().map(|&s| s as usize).collect();
+    let eb = t.dtype.bytes() as usize;
+    let at = |i: usize| &raw[i * eb..(i + 1) * eb];
+    Ok(match t.dtype {
+        StorageType::F32 => AnyTensor::F32(Tensor::from_vec(
+            &shape,
+            idx.iter()
+                .map(|&i| f32::from_le_bytes(at(i).try_into().expect("4")))
+                .collect(),
+        )?),
+        StorageType::F64 => AnyTensor::F64(Tensor::from_vec(
+            &shape,
+            idx.iter()
+                .map(|&i| f64::from_le_bytes(at(i).try_into().expect("8")))
+                .collect(),
+        )?),
+        StorageType::I64 => AnyTensor::I64(Tensor::from_vec(
+            &shape,
+            idx.iter()
+                .map(|&i| i64::from_le_bytes(at(i).try_into().expect("8")))
+                .collect(),
+        )?),
+    })
 }
 
 #[cfg(test)]
