@@ -161,6 +161,8 @@ impl Mesh {
         Self::load_obj_with(obj, source, opts, &read_mtl, &read_tex)
     }
 
+    /// The shared loader: `read_mtl` and `read_tex` resolve `mtllib` and
+    /// `map_Kd` names (files or in-memory bytes).
     fn load_obj_with(
         obj: &[u8],
         name: &str,
@@ -168,12 +170,37 @@ impl Mesh {
         read_mtl: &dyn Fn(&Path) -> Result<Vec<u8>>,
         read_tex: &dyn Fn(&str) -> Result<Texture>,
     ) -> Result<Mesh> {
+        let (models, mats) = Self::parse_obj(obj, name, read_mtl)?;
+        let materials = Self::load_materials(&mats, name, opts, read_tex)?;
+        let mut geo = Geometry {
+            any_uv: models.iter().any(|m| !m.mesh.texcoords.is_empty()),
+            ..Geometry::default()
+        };
+        for model in &models {
+            geo.append(model, materials.len(), name, opts)?;
+        }
+        Mesh::from_parts(
+            geo.positions,
+            geo.uvs,
+            geo.triangles,
+            geo.triangle_material,
+            materials,
+        )
+        .map_err(|e| Error::format(name, e.to_string()))
+    }
+
+    /// tobj's parse (triangulated, single index) with our MTL reader and
+    /// its errors.
+    fn parse_obj(
+        obj: &[u8],
+        name: &str,
+        read_mtl: &dyn Fn(&Path) -> Result<Vec<u8>>,
+    ) -> Result<(Vec<tobj::Model>, Vec<tobj::Material>)> {
         let topts = tobj::LoadOptions {
             triangulate: true,
             single_index: true,
             ignore_points: true,
             ignore_lines: true,
-            ..Default::default()
         };
         // tobj's material loader can only answer a tobj error: keep ours.
         let mtl_error: std::cell::RefCell<Option<Error>> = std::cell::RefCell::new(None);
@@ -200,9 +227,20 @@ impl Mesh {
                 format!("cannot load the MTL file(s) it references: {e}"),
             ),
         })?;
+        Ok((models, mats))
+    }
 
+    /// Our materials from tobj's: `Kd` and the `map_Kd` texture (or, with
+    /// `opts.texture_fallback_to_kd`, a warning and `Kd` when it is
+    /// unusable; limits are never waived).
+    fn load_materials(
+        mats: &[tobj::Material],
+        name: &str,
+        opts: &LoadOptions,
+        read_tex: &dyn Fn(&str) -> Result<Texture>,
+    ) -> Result<Vec<Material>> {
         let mut materials = Vec::with_capacity(mats.len());
-        for m in &mats {
+        for m in mats {
             let kd = m.diffuse.map(|c| c.map(|x| x as f64));
             let mut texture = None;
             if let Some(tex) = m
@@ -230,81 +268,99 @@ impl Mesh {
                 texture,
             });
         }
+        Ok(materials)
+    }
+}
 
-        let any_uv = models.iter().any(|m| !m.mesh.texcoords.is_empty());
-        let mut positions = Vec::new();
-        let mut uvs = Vec::new();
-        let mut triangles = Vec::new();
-        let mut triangle_material = Vec::new();
-        for model in &models {
-            let m = &model.mesh;
-            if m.positions.len() % 3 != 0 || m.indices.len() % 3 != 0 {
-                return Err(Error::format(name, "model with a partial vertex or face"));
-            }
-            let nv = m.positions.len() / 3;
-            if !m.texcoords.is_empty() && m.texcoords.len() != 2 * nv {
-                return Err(Error::format(
-                    name,
-                    format!("model {:?}: texcoords do not match vertices", model.name),
-                ));
-            }
-            let base = positions.len();
-            if (base + nv) > u32::MAX as usize {
-                return Err(Error::Limit {
-                    what: format!("{name}: vertex count"),
-                    limit: u32::MAX as u64,
-                    got: (base + nv) as u64,
-                });
-            }
-            let ntri = triangles.len() + m.indices.len() / 3;
-            if ntri > opts.max_triangles {
-                return Err(Error::Limit {
-                    what: format!("{name}: triangle count"),
-                    limit: opts.max_triangles as u64,
-                    got: ntri as u64,
-                });
-            }
-            for p in m.positions.chunks_exact(3) {
-                positions.push([p[0] as f64, p[1] as f64, p[2] as f64]);
-            }
-            if any_uv {
-                if m.texcoords.is_empty() {
-                    uvs.extend(std::iter::repeat_n([0.0, 0.0], nv));
-                } else {
-                    for t in m.texcoords.chunks_exact(2) {
-                        uvs.push([t[0] as f64, t[1] as f64]);
-                    }
+/// The geometry of a mesh being assembled from tobj's models.
+#[derive(Default)]
+struct Geometry {
+    /// Some model has UVs: every model gets one per vertex (zeros if none).
+    any_uv: bool,
+    positions: Vec<[f64; 3]>,
+    uvs: Vec<[f64; 2]>,
+    triangles: Vec<[u32; 3]>,
+    triangle_material: Vec<Option<u32>>,
+}
+
+impl Geometry {
+    /// Append one model (vertices, UVs, triangles with global indices),
+    /// checking its counts, limits and indices.
+    fn append(
+        &mut self,
+        model: &tobj::Model,
+        n_materials: usize,
+        name: &str,
+        opts: &LoadOptions,
+    ) -> Result<()> {
+        let m = &model.mesh;
+        if !m.positions.len().is_multiple_of(3) || !m.indices.len().is_multiple_of(3) {
+            return Err(Error::format(name, "model with a partial vertex or face"));
+        }
+        let nv = m.positions.len() / 3;
+        if !m.texcoords.is_empty() && m.texcoords.len() != 2 * nv {
+            return Err(Error::format(
+                name,
+                format!("model {:?}: texcoords do not match vertices", model.name),
+            ));
+        }
+        let base = self.positions.len();
+        if (base + nv) > u32::MAX as usize {
+            return Err(Error::Limit {
+                what: format!("{name}: vertex count"),
+                limit: u32::MAX as u64,
+                got: (base + nv) as u64,
+            });
+        }
+        let ntri = self.triangles.len() + m.indices.len() / 3;
+        if ntri > opts.max_triangles {
+            return Err(Error::Limit {
+                what: format!("{name}: triangle count"),
+                limit: opts.max_triangles as u64,
+                got: ntri as u64,
+            });
+        }
+        for p in m.positions.chunks_exact(3) {
+            self.positions.push([p[0] as f64, p[1] as f64, p[2] as f64]);
+        }
+        if self.any_uv {
+            if m.texcoords.is_empty() {
+                self.uvs.extend(std::iter::repeat_n([0.0, 0.0], nv));
+            } else {
+                for t in m.texcoords.chunks_exact(2) {
+                    self.uvs.push([t[0] as f64, t[1] as f64]);
                 }
-            }
-            let mat = match m.material_id {
-                Some(id) if id < materials.len() => Some(id as u32),
-                Some(id) => {
-                    return Err(Error::format(
-                        name,
-                        format!("model {:?}: material index {id} out of range", model.name),
-                    ))
-                }
-                None => None,
-            };
-            for f in m.indices.chunks_exact(3) {
-                let mut tri = [0u32; 3];
-                for k in 0..3 {
-                    if f[k] as usize >= nv {
-                        return Err(Error::format(
-                            name,
-                            format!("model {:?}: vertex index {} out of range", model.name, f[k]),
-                        ));
-                    }
-                    tri[k] = (base + f[k] as usize) as u32;
-                }
-                triangles.push(tri);
-                triangle_material.push(mat);
             }
         }
-        Mesh::from_parts(positions, uvs, triangles, triangle_material, materials)
-            .map_err(|e| Error::format(name, e.to_string()))
+        let mat = match m.material_id {
+            Some(id) if id < n_materials => Some(id as u32),
+            Some(id) => {
+                return Err(Error::format(
+                    name,
+                    format!("model {:?}: material index {id} out of range", model.name),
+                ))
+            }
+            None => None,
+        };
+        for f in m.indices.chunks_exact(3) {
+            let mut tri = [0u32; 3];
+            for k in 0..3 {
+                if f[k] as usize >= nv {
+                    return Err(Error::format(
+                        name,
+                        format!("model {:?}: vertex index {} out of range", model.name, f[k]),
+                    ));
+                }
+                tri[k] = (base + f[k] as usize) as u32;
+            }
+            self.triangles.push(tri);
+            self.triangle_material.push(mat);
+        }
+        Ok(())
     }
+}
 
+impl Mesh {
     /// A validated mesh from its parts (for tests and synthetic meshes).
     ///
     /// Checks: at least one triangle, finite positions and UVs, `uvs` empty or
