@@ -6,11 +6,11 @@ use std::sync::Arc;
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use focalpose::eval::datasets::{Dataset, Sample};
-use focalpose::eval::{score_predictions, MeshCache, PredictionEntry};
+use focalpose::eval::{score_predictions, MeshDb, PredictionEntry};
 use focalpose::mesh::Mesh;
 use focalpose::{BBox, Intrinsics, Pose};
 
-fn setup(n_img: usize, n_mesh: usize, n_vert: usize) -> (Dataset, Vec<PredictionEntry>, MeshCache) {
+fn setup(n_img: usize, n_mesh: usize, n_vert: usize) -> (Dataset, Vec<PredictionEntry>, MeshDb) {
     let mut meshes = Vec::new();
     for m in 0..n_mesh {
         let pos: Vec<[f64; 3]> = (0..n_vert)
@@ -64,7 +64,7 @@ fn setup(n_img: usize, n_mesh: usize, n_vert: usize) -> (Dataset, Vec<Prediction
         root: ".".into(),
         samples,
     };
-    (ds, preds, MeshCache::from_meshes(meshes))
+    (ds, preds, MeshDb::from_meshes(meshes))
 }
 
 fn bench(c: &mut Criterion) {

@@ -7,9 +7,17 @@ use std::path::PathBuf;
 
 use clap::Args;
 
+use super::run::{Arch, ProfileArg};
 use crate::base::config::{Config, DatasetKind as DsKind};
 use crate::eval::datasets::{cars, pix3d, Dataset};
-use crate::eval::*;
+use crate::eval::files::{merge_shards, write_outputs};
+use crate::eval::meshes::{MeshDb, MeshLocator};
+use crate::eval::predictions::read_predictions;
+use crate::eval::predictor::{PredictorChoice, PredictorKind};
+use crate::eval::run::{run_dataset, RunOptions};
+use crate::eval::scoring::{score_predictions, EvalResults};
+use crate::eval::shard::parse_shard;
+use crate::eval::tables::table_markdown;
 use crate::{Error, Result};
 
 /// Arguments of `focalpose eval`.
@@ -47,23 +55,23 @@ pub struct EvalArgs {
     pub refiner: Option<PathBuf>,
     /// Network layout of the weights.
     #[arg(long, value_enum, default_value = "resnet50")]
-    pub arch: super::run::Arch,
+    pub arch: Arch,
     /// Width divisor of a reduced-width network.
     #[arg(long, default_value_t = 1)]
     pub width_divisor: usize,
-    /// Predictor of a pipeline run: oracle, noisy, or network (float32,
-    /// like the released code).
-    #[arg(long, default_value = "oracle")]
-    pub predictor: String,
+    /// Predictor of a pipeline run (network: float32, like the released
+    /// code).
+    #[arg(long, value_enum, default_value = "oracle")]
+    pub predictor: PredictorKind,
     /// Noise std of the noisy predictor.
     #[arg(long, default_value_t = 0.02)]
     pub sigma: f64,
     /// Seed of the noisy predictor.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// Profile: paper or release.
-    #[arg(long, default_value = "release")]
-    pub profile: String,
+    /// Profile of a pipeline run.
+    #[arg(long, value_enum, default_value = "release")]
+    pub profile: ProfileArg,
     /// Refiner iterations (default: the profile's).
     #[arg(long)]
     pub iterations: Option<usize>,
@@ -158,6 +166,64 @@ fn finish(
     Ok(if res.failures.is_empty() { 0 } else { 1 })
 }
 
+/// The configuration of a pipeline run from the arguments.
+fn run_config(a: &EvalArgs, kind: DsKind) -> Result<Config> {
+    let mut config = match a.profile {
+        ProfileArg::Release => Config::release(kind),
+        ProfileArg::Paper => Config::paper(kind),
+    };
+    if let Some(n) = a.iterations {
+        config.n_refiner = n;
+    }
+    if let Some(s) = &a.net_size {
+        let (h, w) = s
+            .split_once('x')
+            .and_then(|(h, w)| Some((h.parse().ok()?, w.parse().ok()?)))
+            .filter(|&(h, w): &(usize, usize)| h > 0 && w > 0)
+            .ok_or_else(|| Error::invalid("--net-size", format!("'{s}' (expected HxW)")))?;
+        config.net_h = h;
+        config.net_w = w;
+    }
+    Ok(config)
+}
+
+/// Run the pipeline over `ds` with the predictor the arguments name
+/// (network: float32; oracle and noisy: float64).
+fn run_pipeline(
+    a: &EvalArgs,
+    ds: &Dataset,
+    meshes: &MeshDb,
+    kind: DsKind,
+    shard: Option<(usize, usize)>,
+) -> Result<EvalResults> {
+    let config = run_config(a, kind)?;
+    let weights = match (&a.coarse, &a.refiner) {
+        (Some(c), Some(r)) => Some((c.as_path(), r.as_path())),
+        _ => None,
+    };
+    let net_cfg = a.arch.config(a.width_divisor);
+    if a.predictor == PredictorKind::Network {
+        let predictor =
+            PredictorChoice::<f32>::from_kind(a.predictor, a.sigma, a.seed, weights, &net_cfg)?;
+        let opts = RunOptions {
+            config,
+            predictor,
+            shard,
+            progress: !a.quiet,
+        };
+        return run_dataset::<f32>(ds, meshes, &opts);
+    }
+    let predictor =
+        PredictorChoice::<f64>::from_kind(a.predictor, a.sigma, a.seed, weights, &net_cfg)?;
+    let opts = RunOptions {
+        config,
+        predictor,
+        shard,
+        progress: !a.quiet,
+    };
+    run_dataset::<f64>(ds, meshes, &opts)
+}
+
 /// Run `focalpose eval`.
 pub fn run(a: EvalArgs) -> Result<i32> {
     if !a.merge.is_empty() {
@@ -167,87 +233,13 @@ pub fn run(a: EvalArgs) -> Result<i32> {
     }
     let shard = a.shard.as_deref().map(parse_shard).transpose()?;
     let (ds, loc, kind) = load_dataset(&a)?;
-    let meshes = MeshCache::load(&ds.root, &ds.samples, &loc);
-    let res = if let Some(p) = &a.predictions {
-        let preds = read_predictions(p)?;
-        score_predictions(&ds, &preds, &meshes, shard, !a.quiet)?
-    } else {
-        let mut config = match a.profile.as_str() {
-            "release" => Config::release(kind),
-            "paper" => Config::paper(kind),
-            p => {
-                return Err(Error::invalid(
-                    "--profile",
-                    format!("'{p}' (paper or release)"),
-                ))
-            }
-        };
-        if let Some(n) = a.iterations {
-            config.n_refiner = n;
+    let meshes = MeshDb::for_samples(&ds.root, &ds.samples, &loc);
+    let res = match &a.predictions {
+        Some(p) => {
+            let preds = read_predictions(p)?;
+            score_predictions(&ds, &preds, &meshes, shard, !a.quiet)?
         }
-        if let Some(s) = &a.net_size {
-            let (h, w) = s
-                .split_once('x')
-                .and_then(|(h, w)| Some((h.parse().ok()?, w.parse().ok()?)))
-                .filter(|&(h, w): &(usize, usize)| h > 0 && w > 0)
-                .ok_or_else(|| Error::invalid("--net-size", format!("'{s}' (expected HxW)")))?;
-            config.net_h = h;
-            config.net_w = w;
-        }
-        if a.predictor == "network" {
-            let need = |p: &Option<PathBuf>, f: &str| {
-                p.clone()
-                    .ok_or_else(|| Error::invalid(f, "needed with --predictor network"))
-            };
-            let net_cfg = a.arch.config(a.width_divisor);
-            let coarse = super::run::load_net::<f32>(&net_cfg, &need(&a.coarse, "--coarse")?)?;
-            let refiner = super::run::load_net::<f32>(&net_cfg, &need(&a.refiner, "--refiner")?)?;
-            let make = move || -> Box<dyn crate::pipeline::Predictor<f32>> {
-                Box::new(crate::pipeline::NetworkPredictor {
-                    coarse: coarse.clone(),
-                    refiner: refiner.clone(),
-                })
-            };
-            let res = run_dataset::<f32>(
-                &ds,
-                &meshes,
-                &RunOptions {
-                    config,
-                    predictor: PredictorChoice::Custom(std::sync::Arc::new(make)),
-                    shard,
-                    progress: !a.quiet,
-                },
-            )?;
-            return finish(&a, &res, shard, ds.samples.len());
-        }
-        let predictor = match a.predictor.as_str() {
-            "oracle" => PredictorChoice::Oracle,
-            "noisy" => {
-                if !(a.sigma >= 0.0 && a.sigma.is_finite()) {
-                    return Err(Error::invalid("--sigma", format!("{}", a.sigma)));
-                }
-                PredictorChoice::Noisy {
-                    sigma: a.sigma,
-                    seed: a.seed,
-                }
-            }
-            p => {
-                return Err(Error::invalid(
-                    "--predictor",
-                    format!("'{p}' (oracle, noisy or network)"),
-                ))
-            }
-        };
-        run_dataset::<f64>(
-            &ds,
-            &meshes,
-            &RunOptions {
-                config,
-                predictor,
-                shard,
-                progress: !a.quiet,
-            },
-        )?
+        None => run_pipeline(&a, &ds, &meshes, kind, shard)?,
     };
     finish(&a, &res, shard, ds.samples.len())
 }

@@ -71,7 +71,7 @@ pub fn run(a: SynthArgs) -> Result<i32> {
     let shard = a
         .shard
         .as_deref()
-        .map(crate::eval::parse_shard)
+        .map(crate::eval::shard::parse_shard)
         .transpose()?;
     let scenes = sample_scenes(&meshes, a.n, a.seed, shard)?;
     if scenes.is_empty() {

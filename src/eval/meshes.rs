@@ -1,21 +1,81 @@
-//! The mesh database of an evaluation: each mesh loaded once by id and its
-//! renderer (with its BVH) built once and shared across images and threads.
+//! The mesh database of an evaluation: each mesh loaded once by id, and its
+//! renderer (with its BVH) built once, on first use, and shared across
+//! images and threads. [`MeshLocator`] says where a sample's mesh file is.
 
-use std::collections::HashMap;
+use std::collections::{HashMap, HashSet};
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
+use std::sync::{Arc, OnceLock};
 
+use rayon::prelude::*;
+
+use crate::eval::datasets::Sample;
 use crate::io::mesh::{LoadOptions, Mesh};
 use crate::stages::render::Renderer;
 use crate::{Error, Result};
 
+/// Where a sample's mesh file is.
+#[derive(Debug, Clone, PartialEq)]
+pub enum MeshLocator {
+    /// Pix3D layout under the dataset root:
+    /// `root/model/<category>/<name>/model.obj`, `name` = the mesh id
+    /// without its `_<CATEGORY>` suffix.
+    Pix3d,
+    /// A directory holding `<mesh_id>.obj` or `<mesh_id>/model.obj`.
+    Dir(PathBuf),
+}
+
+impl MeshLocator {
+    /// The mesh file of `sample` in a dataset rooted at `root`.
+    pub fn path(&self, root: &Path, sample: &Sample) -> PathBuf {
+        match self {
+            MeshLocator::Pix3d => {
+                let suffix = format!("_{}", sample.category.to_ascii_uppercase());
+                let name = sample
+                    .mesh_id
+                    .strip_suffix(&suffix)
+                    .unwrap_or(&sample.mesh_id);
+                root.join("model")
+                    .join(&sample.category)
+                    .join(name)
+                    .join("model.obj")
+            }
+            MeshLocator::Dir(d) => {
+                let flat = d.join(format!("{}.obj", sample.mesh_id));
+                if flat.exists() {
+                    flat
+                } else {
+                    d.join(&sample.mesh_id).join("model.obj")
+                }
+            }
+        }
+    }
+}
+
+/// One loaded mesh and its renderer, built on first use.
+#[derive(Debug)]
+struct Entry {
+    mesh: Arc<Mesh>,
+    renderer: OnceLock<std::result::Result<Arc<Renderer>, Arc<Error>>>,
+}
+
+impl Entry {
+    fn new(mesh: Arc<Mesh>) -> Entry {
+        Entry {
+            mesh,
+            renderer: OnceLock::new(),
+        }
+    }
+}
+
 /// A database of meshes keyed by id: each mesh is loaded once and its
-/// [`Renderer`] (with its BVH) built once and shared.
+/// [`Renderer`] (with its BVH) built once and shared. A mesh that failed to
+/// load keeps its error: the images using it fail with that reason.
 #[derive(Debug)]
 pub struct MeshDb {
     opts: LoadOptions,
-    renderers: HashMap<String, Arc<Renderer>>,
+    entries: HashMap<String, Entry>,
     paths: HashMap<String, PathBuf>,
+    failed: HashMap<String, Arc<Error>>,
 }
 
 impl MeshDb {
@@ -23,28 +83,81 @@ impl MeshDb {
     pub fn new(opts: LoadOptions) -> Self {
         MeshDb {
             opts,
-            renderers: HashMap::new(),
+            entries: HashMap::new(),
             paths: HashMap::new(),
+            failed: HashMap::new(),
         }
     }
 
-    /// Insert an in-memory mesh under `id` (building its BVH). An existing id
-    /// is an error.
+    /// Every mesh `samples` use, located by `locator` under `root`, loaded in
+    /// parallel over distinct meshes (textures fall back to `Kd`). A mesh
+    /// that fails to load is recorded with its error, not returned as one.
+    pub fn for_samples(root: &Path, samples: &[Sample], locator: &MeshLocator) -> MeshDb {
+        let opts = LoadOptions {
+            texture_fallback_to_kd: true,
+            ..LoadOptions::default()
+        };
+        let mut ids: Vec<(String, PathBuf)> = Vec::new();
+        let mut seen = HashSet::new();
+        for s in samples {
+            if seen.insert(s.mesh_id.clone()) {
+                ids.push((s.mesh_id.clone(), locator.path(root, s)));
+            }
+        }
+        let loaded: Vec<(String, PathBuf, Result<Mesh>)> = ids
+            .into_par_iter()
+            .map(|(id, p)| {
+                let m = if p.exists() {
+                    Mesh::load_obj(&p, &opts)
+                } else {
+                    Err(Error::Missing {
+                        what: format!("file {}", p.display()),
+                    })
+                };
+                (id, p, m)
+            })
+            .collect();
+        let mut db = MeshDb::new(opts);
+        for (id, p, m) in loaded {
+            match m {
+                Ok(m) => {
+                    db.entries.insert(id.clone(), Entry::new(Arc::new(m)));
+                    db.paths.insert(id, p);
+                }
+                Err(e) => {
+                    db.failed.insert(id, Arc::new(e));
+                }
+            }
+        }
+        db
+    }
+
+    /// From already loaded meshes (renderers built on first use).
+    pub fn from_meshes(meshes: Vec<(String, Arc<Mesh>)>) -> MeshDb {
+        let mut db = MeshDb::new(LoadOptions::default());
+        for (id, m) in meshes {
+            db.entries.insert(id, Entry::new(m));
+        }
+        db
+    }
+
+    /// Insert an in-memory mesh under `id`. An existing id is an error.
     pub fn insert(&mut self, id: &str, mesh: Mesh) -> Result<()> {
-        if self.renderers.contains_key(id) {
+        if self.entries.contains_key(id) {
             return Err(Error::invalid(
                 "mesh id",
                 format!("{id:?} already in the database"),
             ));
         }
-        let r = Renderer::new(Arc::new(mesh))?;
-        self.renderers.insert(id.to_string(), Arc::new(r));
+        self.failed.remove(id);
+        self.entries
+            .insert(id.to_string(), Entry::new(Arc::new(mesh)));
         Ok(())
     }
 
     /// Load the OBJ at `path` under `id`. Loading the same id from the same
-    /// path again is a no-op (the cached mesh is kept); a different path for an
-    /// existing id is an error.
+    /// path again is a no-op (the cached mesh is kept); a different path for
+    /// an existing id is an error.
     pub fn load(&mut self, id: &str, path: &Path) -> Result<()> {
         if let Some(p) = self.paths.get(id) {
             if p == path {
@@ -61,25 +174,61 @@ impl MeshDb {
         Ok(())
     }
 
-    /// The shared renderer of mesh `id` ([`Error::Missing`] if absent).
-    pub fn renderer(&self, id: &str) -> Result<Arc<Renderer>> {
-        self.renderers
-            .get(id)
-            .cloned()
-            .ok_or_else(|| Error::Missing {
+    fn entry(&self, id: &str) -> std::result::Result<&Entry, Arc<Error>> {
+        if let Some(e) = self.entries.get(id) {
+            return Ok(e);
+        }
+        Err(self.failed.get(id).cloned().unwrap_or_else(|| {
+            Arc::new(Error::Missing {
                 what: format!("mesh {id:?} in the mesh database"),
             })
+        }))
+    }
+
+    /// The mesh `id`, or why it is unavailable (its load error, or
+    /// [`Error::Missing`]), shared.
+    pub fn get_mesh(&self, id: &str) -> std::result::Result<Arc<Mesh>, Arc<Error>> {
+        self.entry(id).map(|e| e.mesh.clone())
+    }
+
+    /// The shared renderer of mesh `id` (built on first use, once), or why
+    /// it is unavailable, shared.
+    pub fn get_renderer(&self, id: &str) -> std::result::Result<Arc<Renderer>, Arc<Error>> {
+        let e = self.entry(id)?;
+        e.renderer
+            .get_or_init(|| {
+                Renderer::new(e.mesh.clone())
+                    .map(Arc::new)
+                    .map_err(Arc::new)
+            })
+            .clone()
+    }
+
+    /// The shared renderer of mesh `id` ([`Error::Missing`] if absent; a
+    /// failed load or build as [`Error::Invalid`] naming the mesh).
+    pub fn renderer(&self, id: &str) -> Result<Arc<Renderer>> {
+        self.get_renderer(id).map_err(|e| owned(id, &e))
     }
 
     /// The mesh `id` ([`Error::Missing`] if absent).
     pub fn mesh(&self, id: &str) -> Result<Arc<Mesh>> {
-        Ok(self.renderer(id)?.mesh_arc())
+        self.get_mesh(id).map_err(|e| owned(id, &e))
     }
 
-    /// Ids in the database, sorted.
+    /// Ids in the database (loaded ones), sorted.
     pub fn ids(&self) -> Vec<String> {
-        let mut v: Vec<String> = self.renderers.keys().cloned().collect();
+        let mut v: Vec<String> = self.entries.keys().cloned().collect();
         v.sort();
         v
+    }
+}
+
+/// An owned error from a shared one: `Missing` stays `Missing`, anything
+/// else becomes `Invalid` naming the mesh (the shared value is kept for the
+/// per-image failures).
+fn owned(id: &str, e: &Error) -> Error {
+    match e {
+        Error::Missing { what } => Error::Missing { what: what.clone() },
+        other => Error::invalid(format!("mesh {id:?}"), other.to_string()),
     }
 }

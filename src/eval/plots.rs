@@ -15,7 +15,7 @@ use std::path::{Path, PathBuf};
 
 use plotters::prelude::*;
 
-use crate::eval::{accuracy_curve, median_per_iteration, EvalResults};
+use crate::eval::scoring::{accuracy_curve, median_per_iteration, EvalResults};
 use crate::{Error, Result};
 
 fn perr(path: &Path, e: impl std::fmt::Display) -> Error {

@@ -272,7 +272,7 @@ pub fn sample_scenes(
                 .to_vec(),
         );
     }
-    let idx = crate::eval::shard_indices(n, shard)?;
+    let idx = crate::eval::shard::shard_indices(n, shard)?;
     idx.into_iter()
         .map(|i| {
             let mi = i % meshes.len();

@@ -27,7 +27,7 @@ fn config() -> Config {
 
 fn run(root: &Path, p: PredictorChoice<f64>, shard: Option<(usize, usize)>) -> EvalResults {
     let ds = pix3d::load(root, &root.join("pix3d.json"), &[], None).unwrap();
-    let meshes = MeshCache::load(&ds.root, &ds.samples, &MeshLocator::Pix3d);
+    let meshes = MeshDb::for_samples(&ds.root, &ds.samples, &MeshLocator::Pix3d);
     run_dataset(
         &ds,
         &meshes,
@@ -131,7 +131,7 @@ fn missing_image_is_a_failure_and_cli_exits_1() {
     assert_eq!(res.failures.len(), 1);
     assert_eq!(res.failures[0].id, "img/chair/0001.png");
     assert!(
-        res.failures[0].reason.contains("0001.png"),
+        res.failures[0].reason.to_string().contains("0001.png"),
         "{}",
         res.failures[0].reason
     );

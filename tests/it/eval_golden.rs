@@ -27,7 +27,7 @@ fn dataset() -> focalpose::eval::datasets::Dataset {
 fn score(shard: Option<(usize, usize)>) -> EvalResults {
     let ds = dataset();
     let preds = read_predictions(&root().join("predictions.jsonl")).unwrap();
-    let meshes = MeshCache::load(&ds.root, &ds.samples, &MeshLocator::Pix3d);
+    let meshes = MeshDb::for_samples(&ds.root, &ds.samples, &MeshLocator::Pix3d);
     score_predictions(&ds, &preds, &meshes, shard, false).unwrap()
 }
 
@@ -59,7 +59,7 @@ fn per_image_errors_match_golden() {
     // The image without a prediction is a failure naming its id.
     assert_eq!(res.failures.len(), 1);
     assert_eq!(res.failures[0].id, exp["missing"].as_str().unwrap());
-    assert!(res.failures[0].reason.contains("no prediction"));
+    assert!(res.failures[0].reason.to_string().contains("no prediction"));
 }
 
 fn check_table(t: &Table, exp: &Value) {
@@ -234,7 +234,7 @@ fn bad_predictions_name_the_entry() {
 fn unknown_id_missing_mesh_empty_dataset() {
     let ds = dataset();
     let mut preds = read_predictions(&root().join("predictions.jsonl")).unwrap();
-    let meshes = MeshCache::load(&ds.root, &ds.samples, &MeshLocator::Pix3d);
+    let meshes = MeshDb::for_samples(&ds.root, &ds.samples, &MeshLocator::Pix3d);
     // An id that is not in the dataset.
     preds[0].id = "img/bed/9999.png".into();
     let e = score_predictions(&ds, &preds, &meshes, None, false)
@@ -244,7 +244,7 @@ fn unknown_id_missing_mesh_empty_dataset() {
     // A missing mesh: the images using it fail, naming the mesh; the run
     // goes on.
     let preds = read_predictions(&root().join("predictions.jsonl")).unwrap();
-    let empty = MeshCache::load(
+    let empty = MeshDb::for_samples(
         &ds.root,
         &ds.samples,
         &MeshLocator::Dir(std::env::temp_dir().join("no_such_mesh_dir")),
@@ -252,7 +252,7 @@ fn unknown_id_missing_mesh_empty_dataset() {
     let r = score_predictions(&ds, &preds, &empty, None, false).unwrap();
     assert!(r.images.is_empty());
     assert_eq!(r.failures.len(), ds.samples.len());
-    assert!(r.failures[0].reason.contains("missing file"));
+    assert!(r.failures[0].reason.to_string().contains("missing file"));
     assert!(table(&r).is_err());
     // An empty dataset.
     let mut d0 = ds.clone();
@@ -316,7 +316,7 @@ fn cars_dataset_with_a_mesh_directory() {
             bbox: s.bbox,
         })
         .collect();
-    let meshes = MeshCache::load(&ds.root, &ds.samples, &MeshLocator::Dir(dir.clone()));
+    let meshes = MeshDb::for_samples(&ds.root, &ds.samples, &MeshLocator::Dir(dir.clone()));
     let res = score_predictions(&ds, &preds, &meshes, None, false).unwrap();
     assert!(res.failures.is_empty(), "{:?}", res.failures);
     let t = table(&res).unwrap();

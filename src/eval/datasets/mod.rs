@@ -7,7 +7,7 @@
 //!
 //! Bad input (unreadable or malformed JSON, a missing or mistyped key, a
 //! non-finite number, an unknown class, nothing left after filtering) is a
-//! typed [`Error`] naming the file, the entry (index and id) and the key.
+//! typed [`crate::Error`] naming the file, the entry (index and id) and the key.
 
 #![warn(missing_docs)]
 
@@ -16,7 +16,7 @@ pub mod pix3d;
 
 use std::path::PathBuf;
 
-use crate::{BBox, Error, Intrinsics, Pose, Result};
+use crate::{BBox, Intrinsics, Pose, Result};
 
 /// One annotated image.
 #[derive(Debug, Clone, PartialEq)]
@@ -60,22 +60,12 @@ impl Dataset {
     /// `i % n`, order kept. A shard may be empty when `n` exceeds the number
     /// of samples.
     pub fn shard(&self, k: usize, n: usize) -> Result<Dataset> {
-        if n == 0 || k >= n {
-            return Err(Error::invalid(
-                "shard",
-                format!("{k}/{n}: need N > 0 and 0 <= K < N"),
-            ));
-        }
+        crate::eval::shard::check_shard("shard", k, n)?;
+        let idx = crate::eval::shard::shard_indices(self.samples.len(), Some((k, n)))?;
         Ok(Dataset {
             name: self.name.clone(),
             root: self.root.clone(),
-            samples: self
-                .samples
-                .iter()
-                .enumerate()
-                .filter(|(i, _)| i % n == k)
-                .map(|(_, s)| s.clone())
-                .collect(),
+            samples: idx.into_iter().map(|i| self.samples[i].clone()).collect(),
         })
     }
 }

@@ -1,0 +1,155 @@
+//! Running the pipeline over a dataset (SPEC 7 with the loop of SPEC 4):
+//! one image per rayon task, results in dataset order, each final and
+//! per-iteration estimate scored. The detection box fed to the pipeline is
+//! the GT box, and `Acc_D` scores it, as the released code scores its
+//! detector's box.
+
+use std::sync::Arc;
+
+use rayon::prelude::*;
+
+use crate::dump::IntoDumpData;
+use crate::eval::datasets::{Dataset, Sample};
+use crate::eval::meshes::MeshDb;
+use crate::eval::metrics::{image_errors, EvalCase};
+use crate::eval::predictor::PredictorChoice;
+use crate::eval::progress::Progress;
+use crate::eval::scoring::{
+    check_nonempty, split_results, EvalResults, FailureReason, ImageFailure, ImageResult,
+};
+use crate::eval::shard::shard_indices;
+use crate::io::picture::Picture;
+use crate::pipeline::{DumpLevel, Observation, Pipeline};
+use crate::stages::render::Renderer;
+use crate::{BBox, Config, Error, Intrinsics, Pose, Real, Result};
+
+/// Options of [`run_dataset`].
+pub struct RunOptions<T> {
+    /// Pipeline configuration (profile, iterations, network input size).
+    pub config: Config,
+    /// The predictor.
+    pub predictor: PredictorChoice<T>,
+    /// Shard `K/N` of the dataset, or all of it.
+    pub shard: Option<(usize, usize)>,
+    /// Show a progress bar on stderr.
+    pub progress: bool,
+}
+
+/// The observation of one sample: the image at the configuration's full
+/// size (release preprocessing when the file has another size), the GT K
+/// and box in that frame.
+pub fn load_observation(
+    s: &Sample,
+    target_hw: (usize, usize),
+) -> Result<(Picture, Intrinsics<f64>, BBox<f64>)> {
+    let pic = Picture::load(&s.image_path)?;
+    if (pic.height, pic.width) == target_hw {
+        return Ok((pic, s.k, s.bbox));
+    }
+    let mask = match &s.mask_path {
+        Some(m) => {
+            let mp = Picture::load(m)?;
+            if (mp.height, mp.width) != (pic.height, pic.width) {
+                return Err(Error::shape(
+                    m.display().to_string(),
+                    format!("{} x {}", pic.height, pic.width),
+                    format!("{} x {}", mp.height, mp.width),
+                ));
+            }
+            let grey: Vec<u8> = mp.rgb.chunks_exact(3).map(|p| p[0]).collect();
+            Some(crate::eval::datasets::pix3d::mask_labels(&grey))
+        }
+        None => None,
+    };
+    let pre =
+        crate::stages::preprocess::release_preprocess(&pic, mask.as_deref(), &s.k, target_hw)?;
+    let bbox = pre.bbox.unwrap_or(s.bbox);
+    Ok((pre.image, pre.k, bbox))
+}
+
+/// The pipeline's estimate for sample `s` (index `index`) on `renderer`,
+/// scored after each iteration and at the end.
+fn run_one<T: Real + IntoDumpData>(
+    s: &Sample,
+    index: usize,
+    renderer: Arc<Renderer>,
+    opts: &RunOptions<T>,
+) -> Result<ImageResult> {
+    let target = opts.config.full_image_size();
+    let (pic, k_gt, box_gt) = load_observation(s, target)?;
+    let hw = (pic.height, pic.width);
+    let mesh = renderer.mesh_arc();
+    let mut pipe = Pipeline::<T>::new(opts.config.clone(), renderer, hw)?;
+    pipe.dump_level = DumpLevel::Geometry;
+    let obs = Observation {
+        image: pic.to_tensor::<T>(),
+        bbox: box_gt.cast(),
+        k: k_gt.cast(),
+    };
+    let mut pred = opts.predictor.make(Some((s.pose, k_gt)), index)?;
+    let run = pipe.run(&obs, pred.as_mut())?;
+    let errs = |pose: &Pose<T>, k: &Intrinsics<T>| {
+        image_errors(&EvalCase {
+            pose_gt: s.pose,
+            k_gt,
+            pose_pred: pose.cast(),
+            k_pred: k.cast(),
+            points: mesh.vertices(),
+            box_gt,
+            box_pred: box_gt,
+            img_hw: hw,
+        })
+    };
+    let per_iteration = run
+        .iterations
+        .iter()
+        .map(|it| errs(&it.pose_out, &it.k_out))
+        .collect::<Result<Vec<_>>>()?;
+    Ok(ImageResult {
+        index,
+        id: s.id.clone(),
+        category: s.category.clone(),
+        errors: errs(&run.pose, &run.k)?,
+        per_iteration,
+    })
+}
+
+/// Run the pipeline over the samples of `ds` selected by the shard (one
+/// image per rayon task, results in dataset order) and score each final
+/// and per-iteration estimate. Errors on an empty dataset; per-image
+/// problems (missing image or mesh, a pipeline error) are failures.
+pub fn run_dataset<T: Real + IntoDumpData + Send + Sync>(
+    ds: &Dataset,
+    meshes: &MeshDb,
+    opts: &RunOptions<T>,
+) -> Result<EvalResults>
+where
+    RunOptions<T>: Sync,
+{
+    check_nonempty(ds)?;
+    let sel = shard_indices(ds.samples.len(), opts.shard)?;
+    let bar = Progress::new("eval", sel.len(), opts.progress);
+    let out: Vec<_> = sel
+        .par_iter()
+        .map(|&i| {
+            let s = &ds.samples[i];
+            let r = meshes
+                .get_renderer(&s.mesh_id)
+                .map_err(|error| FailureReason::Mesh {
+                    id: s.mesh_id.clone(),
+                    error,
+                })
+                .and_then(|rend| {
+                    run_one(s, i, rend, opts).map_err(|e| FailureReason::Image(Arc::new(e)))
+                })
+                .map_err(|reason| ImageFailure {
+                    index: i,
+                    id: s.id.clone(),
+                    reason,
+                });
+            bar.tick();
+            r
+        })
+        .collect();
+    Ok(split_results(&ds.name, out))
+}
