@@ -1,8 +1,11 @@
-//! `focalpose compare A.safetensors B.safetensors` (SPEC 9).
+//! `focalpose compare A.safetensors B.safetensors` (SPEC 9). Exit status 0
+//! when the dumps share at least one tensor, every shared tensor is within
+//! tolerance and no tensor of B at A's dump level is missing from A (see
+//! docs/dumps.md); 1 otherwise; 2 on bad input.
 
 use std::path::PathBuf;
 
-use crate::dump::compare::{compare, Stage, Tolerance, Tolerances};
+use crate::dump::compare::{compare_with, Stage, Tolerance, Tolerances};
 use crate::dump::Dump;
 use crate::{Error, Result};
 
@@ -23,11 +26,17 @@ pub struct CompareArgs {
     /// STAGE one of geometry, crop, render, network. Repeatable.
     #[arg(long = "tol", value_name = "STAGE=ATOL,RTOL[,FRAC]")]
     pub tol: Vec<String>,
+    /// Do not require the reference tensors matching this pattern (`*`
+    /// matches any run of characters, e.g. `iter*/net/*`). Repeatable.
+    #[arg(long = "allow-missing", value_name = "PATTERN")]
+    pub allow_missing: Vec<String>,
     /// Also write an HTML report (index.html + img/*.png) into this folder.
     #[arg(long, value_name = "DIR")]
     pub report: Option<PathBuf>,
 }
 
+/// Apply one `--tol STAGE=ATOL,RTOL[,FRAC]` override to `tols` (FRAC, a
+/// share of elements, at most 1).
 pub fn parse_tol(s: &str, tols: &mut Tolerances) -> Result<()> {
     let bad = |d: &str| Error::invalid(format!("--tol {s}"), d.to_string());
     let (stage, vals) = s
@@ -51,6 +60,9 @@ pub fn parse_tol(s: &str, tols: &mut Tolerances) -> Result<()> {
     if !(2..=3).contains(&nums.len()) || nums.iter().any(|x| !x.is_finite() || *x < 0.0) {
         return Err(bad("need 2 or 3 finite non-negative numbers"));
     }
+    if nums.get(2).is_some_and(|f| *f > 1.0) {
+        return Err(bad("the fraction FRAC is a share of elements: at most 1"));
+    }
     *tols.of_mut(stage) = Tolerance {
         atol: nums[0],
         rtol: nums[1],
@@ -69,9 +81,14 @@ pub fn run(args: CompareArgs) -> Result<i32> {
     for t in &args.tol {
         parse_tol(t, &mut tols)?;
     }
+    for p in &args.allow_missing {
+        if p.is_empty() {
+            return Err(Error::invalid("--allow-missing", "empty pattern"));
+        }
+    }
     let a = Dump::read(&args.a)?;
     let b = Dump::read(&args.b)?;
-    let report = compare(&a, &b, &tols);
+    let report = compare_with(&a, &b, &tols, &args.allow_missing);
     if let Some(dir) = &args.report {
         let labels = crate::dump::report::ReportLabels {
             a: args.a.display().to_string(),

@@ -7,9 +7,17 @@
 //! `|a-b| > atol + rtol * magnitude`; a tensor fails when more than
 //! `max_fraction` of its elements are over (0 for every stage but the
 //! rasterised ones, where a silhouette pixel may flip).
+//!
+//! Coverage (docs/dumps.md, "What compare requires"): the comparison fails
+//! when no tensor is shared, and when a tensor of the reference dump `b`
+//! that a run at `a`'s dump level writes is missing from `a` (`a`'s level is
+//! the highest level of its interface names; [`crate::dump::names`]).
+//! Names matching an allowed pattern (`*` matches any run of characters)
+//! are not required.
 
 use serde::Serialize;
 
+use crate::dump::names::{DumpLevel, Name};
 use crate::dump::{Dump, DumpData, DumpTensor};
 
 pub use crate::dump::names::Stage;
@@ -17,7 +25,9 @@ pub use crate::dump::names::Stage;
 /// Tolerance of one stage.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct Tolerance {
+    /// Absolute tolerance.
     pub atol: f64,
+    /// Tolerance relative to the tensor's magnitude.
     pub rtol: f64,
     /// Share of elements allowed over tolerance.
     pub max_fraction: f64,
@@ -26,9 +36,13 @@ pub struct Tolerance {
 /// Default tolerances per stage, for a float32 port against this oracle.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct Tolerances {
+    /// Poses, intrinsics, boxes, points.
     pub geometry: Tolerance,
+    /// The roi_align crop.
     pub crop: Tolerance,
+    /// Rasterised outputs.
     pub render: Tolerance,
+    /// Network activations and outputs.
     pub network: Tolerance,
 }
 
@@ -100,45 +114,93 @@ impl Tolerances {
 /// The comparison of one tensor present in both dumps.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct TensorDiff {
+    /// Dump name.
     pub name: String,
+    /// Stage whose tolerance applies.
     pub stage: Stage,
+    /// dtype in the first dump.
     pub dtype_a: String,
+    /// dtype in the second dump.
     pub dtype_b: String,
+    /// Shape in the first dump.
     pub shape: Vec<usize>,
     /// Shapes differ (the tensor fails; no statistics).
     pub shape_mismatch: bool,
+    /// Largest `|a - b|`.
     pub max_abs: f64,
     /// `max_abs / magnitude` (0 when both are zero).
     pub max_rel: f64,
+    /// `max(max|a|, max|b|)`.
     pub magnitude: f64,
     /// Max ULP distance in the narrower float type of the two (integer
     /// difference for integer tensors).
     pub max_ulp: u64,
     /// Flat index of the worst element.
     pub worst_index: usize,
+    /// Elements over tolerance.
     pub count_over: usize,
+    /// Elements.
     pub len: usize,
     /// NaN in either tensor (always a failure).
     pub non_finite: bool,
+    /// The tolerance applied.
     pub tolerance: Tolerance,
+    /// Within tolerance.
     pub pass: bool,
 }
 
 /// The whole comparison.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Report {
+    /// The shared tensors, in the first dump's order.
     pub tensors: Vec<TensorDiff>,
+    /// Names only in the first dump.
     pub only_in_a: Vec<String>,
+    /// Names only in the second (reference) dump.
     pub only_in_b: Vec<String>,
     /// The first tensor over tolerance, in pipeline order.
     pub first_failure: Option<String>,
+    /// Shared tensors over tolerance.
     pub n_failed: usize,
+    /// The first dump's level: the highest level of its interface names
+    /// (`None` when it holds none).
+    pub level_a: Option<DumpLevel>,
+    /// Names of the reference that a run at `level_a` writes (Geometry when
+    /// `level_a` is `None`) and the first dump lacks, less the allowed ones:
+    /// each fails the comparison.
+    pub missing: Vec<String>,
+    /// Names of the reference missing from the first dump but allowed by an
+    /// `--allow-missing` pattern (or above the first dump's level).
+    pub missing_allowed: Vec<String>,
+    /// Names of the first dump that the reference lacks (reported, not a
+    /// failure).
+    pub extra: Vec<String>,
 }
 
 impl Report {
-    /// True when every shared tensor is within tolerance.
+    /// True when at least one tensor is shared, every shared tensor is
+    /// within tolerance and no required tensor is missing.
     pub fn passed(&self) -> bool {
-        self.n_failed == 0
+        self.n_failed == 0 && !self.tensors.is_empty() && self.missing.is_empty()
+    }
+
+    /// The coverage failures in words (empty when none).
+    pub fn missing_lines(&self) -> Vec<String> {
+        let mut v = Vec::new();
+        if self.tensors.is_empty() {
+            v.push("FAIL: the dumps share no tensor (nothing was compared)".to_string());
+        }
+        if !self.missing.is_empty() {
+            v.push(format!(
+                "FAIL: {} tensor(s) of the reference missing from A at its level {}: {}",
+                self.missing.len(),
+                self.level_a
+                    .map(|l| format!("{l:?}").to_lowercase())
+                    .unwrap_or_else(|| "geometry (A holds no interface name)".into()),
+                self.missing.join(", ")
+            ));
+        }
+        v
     }
     /// Human-readable table.
     pub fn to_text(&self) -> String {
@@ -170,19 +232,33 @@ impl Report {
                 status
             ));
         }
-        if !self.only_in_a.is_empty() {
-            s.push_str(&format!("only in A: {}\n", self.only_in_a.join(", ")));
+        if !self.extra.is_empty() {
+            s.push_str(&format!("only in A (extra): {}\n", self.extra.join(", ")));
         }
         if !self.only_in_b.is_empty() {
             s.push_str(&format!("only in B: {}\n", self.only_in_b.join(", ")));
+        }
+        if !self.missing_allowed.is_empty() {
+            s.push_str(&format!(
+                "missing from A, not required: {}\n",
+                self.missing_allowed.join(", ")
+            ));
+        }
+        for l in self.missing_lines() {
+            s.push_str(&l);
+            s.push('\n');
         }
         match &self.first_failure {
             Some(n) => s.push_str(&format!(
                 "{} tensor(s) over tolerance; first divergence: {n}\n",
                 self.n_failed
             )),
-            None => s.push_str(&format!(
+            None if self.passed() => s.push_str(&format!(
                 "all {} shared tensors within tolerance\n",
+                self.tensors.len()
+            )),
+            None => s.push_str(&format!(
+                "{} shared tensors within tolerance, but the comparison FAILS (see above)\n",
                 self.tensors.len()
             )),
         }
@@ -262,8 +338,50 @@ pub fn compare_tensor(a: &DumpTensor, b: &DumpTensor, tol: Tolerance) -> TensorD
     d
 }
 
-/// Compare every tensor present in both dumps, in `a`'s order.
+/// Glob match: `*` matches any run of characters, everything else itself.
+pub fn glob_match(pattern: &str, name: &str) -> bool {
+    let p: Vec<char> = pattern.chars().collect();
+    let n: Vec<char> = name.chars().collect();
+    // Greedy with backtracking to the last star (linear in practice).
+    let (mut i, mut j) = (0, 0);
+    let mut star: Option<(usize, usize)> = None;
+    while j < n.len() {
+        if i < p.len() && p[i] != '*' && p[i] == n[j] {
+            i += 1;
+            j += 1;
+        } else if i < p.len() && p[i] == '*' {
+            star = Some((i, j));
+            i += 1;
+        } else if let Some((si, sj)) = star {
+            i = si + 1;
+            j = sj + 1;
+            star = Some((si, sj + 1));
+        } else {
+            return false;
+        }
+    }
+    p[i..].iter().all(|&c| c == '*')
+}
+
+/// The level of a dump: the highest level of its interface names.
+pub fn dump_level(d: &Dump) -> Option<DumpLevel> {
+    d.tensors()
+        .iter()
+        .filter_map(|t| Name::parse(&t.name))
+        .map(|n| n.level())
+        .max()
+}
+
+/// Compare every tensor present in both dumps, in `a`'s order; no missing
+/// tensor is allowed ([`compare_with`]).
 pub fn compare(a: &Dump, b: &Dump, tol: &Tolerances) -> Report {
+    compare_with(a, b, tol, &[])
+}
+
+/// Compare every tensor present in both dumps, in `a`'s order, and check
+/// coverage (module doc): `allow_missing` are glob patterns of reference
+/// names `a` need not hold.
+pub fn compare_with(a: &Dump, b: &Dump, tol: &Tolerances, allow_missing: &[String]) -> Report {
     let mut tensors = Vec::new();
     let mut only_in_a = Vec::new();
     for ta in a.tensors() {
@@ -276,20 +394,36 @@ pub fn compare(a: &Dump, b: &Dump, tol: &Tolerances) -> Report {
             None => only_in_a.push(ta.name.clone()),
         }
     }
-    let only_in_b = b
+    let only_in_b: Vec<String> = b
         .tensors()
         .iter()
         .filter(|t| a.get(&t.name).is_none())
         .map(|t| t.name.clone())
         .collect();
+    let level_a = dump_level(a);
+    let required = level_a.unwrap_or(DumpLevel::Geometry);
+    let (mut missing, mut missing_allowed) = (Vec::new(), Vec::new());
+    for name in &only_in_b {
+        let needed = Name::parse(name).is_some_and(|n| n.level() <= required)
+            && !allow_missing.iter().any(|p| glob_match(p, name));
+        if needed {
+            missing.push(name.clone());
+        } else {
+            missing_allowed.push(name.clone());
+        }
+    }
     let first_failure = tensors.iter().find(|t| !t.pass).map(|t| t.name.clone());
     let n_failed = tensors.iter().filter(|t| !t.pass).count();
     Report {
         tensors,
+        extra: only_in_a.clone(),
         only_in_a,
         only_in_b,
         first_failure,
         n_failed,
+        level_a,
+        missing,
+        missing_allowed,
     }
 }
 

@@ -322,83 +322,123 @@ pub fn write_report(
     let mut images = Vec::new();
     let mut sections = String::new();
     for t in &report.tensors {
-        if !is_image_like(&t.name) || t.shape_mismatch {
-            continue;
-        }
-        let (Some(ta), Some(tb)) = (a.get(&t.name), b.get(&t.name)) else {
-            continue;
-        };
-        let (Some((c, h, w, va, ua)), Some((_, _, _, vb, ub))) = (planes(ta), planes(tb)) else {
-            continue;
-        };
-        let stem = file_stem(&t.name);
         let first = report.first_failure.as_deref() == Some(t.name.as_str());
-        let range = if c == 3 || c == 6 {
-            (0.0, 1.0)
-        } else {
-            let (l1, h1) = mean_range(c, h, w, &va);
-            let (l2, h2) = mean_range(c, h, w, &vb);
-            (l1.min(l2), h1.max(h2))
-        };
-        // u8 vs float (a render against a float render): compare in [0, 1]
-        let norm = |v: &[f64], is_u8: bool| -> Vec<f64> {
-            if is_u8 {
-                v.iter().map(|x| x / 255.0).collect()
-            } else {
-                v.to_vec()
-            }
-        };
-        let (na, nb) = if ua == ub {
-            (va.clone(), vb.clone())
-        } else {
-            (norm(&va, ua), norm(&vb, ub))
-        };
-        let both_u8 = ua && ub;
-        let pa = picture_of(c, h, w, &na, both_u8, range)?;
-        let pb = picture_of(c, h, w, &nb, both_u8, range)?;
-        let (ph, emax) = heatmap(c, h, w, &na, &nb, both_u8)?;
-        let files = [
-            (format!("img/{stem}_a.png"), pa),
-            (format!("img/{stem}_b.png"), pb),
-            (format!("img/{stem}_diff.png"), ph),
-        ];
-        for (rel, pic) in &files {
-            pic.save_png(&dir.join(rel))?;
-            images.push(rel.clone());
+        if let Some((html, files)) = image_section(dir, a, b, t, first)? {
+            sections.push_str(&html);
+            images.extend(files);
         }
-        let how = if c == 3 {
-            "RGB".to_string()
-        } else if c == 6 {
-            "crop | render channels".to_string()
-        } else {
-            format!(
-                "mean over {c} channels, grey from {:.3e} to {:.3e}",
-                range.0, range.1
-            )
-        };
-        let _ = write!(
-            sections,
-            "<section class=\"tensor{}\" id=\"{stem}\"><h3>{}{}</h3><p>{:?} ({how}); \
-             max |A-B| = {:.3e}{}</p><div class=\"imgs\">{}{}{}</div></section>",
-            if first { " first" } else { "" },
-            esc(&t.name),
-            if first {
-                " &mdash; first divergence"
-            } else {
-                ""
-            },
-            t.shape,
-            t.max_abs,
-            if emax > 0.0 {
-                format!("; heatmap white = {emax:.3e}")
-            } else {
-                "; identical (heatmap all black)".to_string()
-            },
-            img_tag(&files[0].0, "A", &files[0].1),
-            img_tag(&files[1].0, "B", &files[1].1),
-            img_tag(&files[2].0, "|A - B|", &files[2].1),
-        );
     }
+    let mut html = header_html(report, labels);
+    html.push_str(&table_html(report));
+    html.push_str("<h2>Images</h2>");
+    if sections.is_empty() {
+        html.push_str("<p>No image-like tensor is shared by both dumps.</p>");
+    } else {
+        html.push_str(&sections);
+    }
+    html.push_str("</body></html>\n");
+    let index = dir.join("index.html");
+    write_atomic(&index, html.as_bytes())?;
+    Ok(ReportFiles { index, images })
+}
+
+/// The display range of a tensor's planes: [0, 1] for RGB and the network
+/// input, else the range of the channel means of both.
+fn display_range(c: usize, h: usize, w: usize, va: &[f64], vb: &[f64]) -> (f64, f64) {
+    if c == 3 || c == 6 {
+        (0.0, 1.0)
+    } else {
+        let (l1, h1) = mean_range(c, h, w, va);
+        let (l2, h2) = mean_range(c, h, w, vb);
+        (l1.min(l2), h1.max(h2))
+    }
+}
+
+/// The pictures (A, B, heatmap) of one image-like tensor, written under
+/// `dir/img`, and its HTML section; `None` for a tensor that is not drawn.
+fn image_section(
+    dir: &Path,
+    a: &Dump,
+    b: &Dump,
+    t: &TensorDiff,
+    first: bool,
+) -> Result<Option<(String, Vec<String>)>> {
+    if !is_image_like(&t.name) || t.shape_mismatch {
+        return Ok(None);
+    }
+    let (Some(ta), Some(tb)) = (a.get(&t.name), b.get(&t.name)) else {
+        return Ok(None);
+    };
+    let (Some((c, h, w, va, ua)), Some((_, _, _, vb, ub))) = (planes(ta), planes(tb)) else {
+        return Ok(None);
+    };
+    let stem = file_stem(&t.name);
+    let range = display_range(c, h, w, &va, &vb);
+    // u8 vs float (a render against a float render): compare in [0, 1]
+    let norm = |v: &[f64], is_u8: bool| -> Vec<f64> {
+        if is_u8 {
+            v.iter().map(|x| x / 255.0).collect()
+        } else {
+            v.to_vec()
+        }
+    };
+    let (na, nb) = if ua == ub {
+        (va, vb)
+    } else {
+        (norm(&va, ua), norm(&vb, ub))
+    };
+    let both_u8 = ua && ub;
+    let pa = picture_of(c, h, w, &na, both_u8, range)?;
+    let pb = picture_of(c, h, w, &nb, both_u8, range)?;
+    let (ph, emax) = heatmap(c, h, w, &na, &nb, both_u8)?;
+    let files = [
+        (format!("img/{stem}_a.png"), pa),
+        (format!("img/{stem}_b.png"), pb),
+        (format!("img/{stem}_diff.png"), ph),
+    ];
+    let mut written = Vec::new();
+    for (rel, pic) in &files {
+        pic.save_png(&dir.join(rel))?;
+        written.push(rel.clone());
+    }
+    let how = if c == 3 {
+        "RGB".to_string()
+    } else if c == 6 {
+        "crop | render channels".to_string()
+    } else {
+        format!(
+            "mean over {c} channels, grey from {:.3e} to {:.3e}",
+            range.0, range.1
+        )
+    };
+    let mut html = String::new();
+    let _ = write!(
+        html,
+        "<section class=\"tensor{}\" id=\"{stem}\"><h3>{}{}</h3><p>{:?} ({how}); \
+         max |A-B| = {:.3e}{}</p><div class=\"imgs\">{}{}{}</div></section>",
+        if first { " first" } else { "" },
+        esc(&t.name),
+        if first {
+            " &mdash; first divergence"
+        } else {
+            ""
+        },
+        t.shape,
+        t.max_abs,
+        if emax > 0.0 {
+            format!("; heatmap white = {emax:.3e}")
+        } else {
+            "; identical (heatmap all black)".to_string()
+        },
+        img_tag(&files[0].0, "A", &files[0].1),
+        img_tag(&files[1].0, "B", &files[1].1),
+        img_tag(&files[2].0, "|A - B|", &files[2].1),
+    );
+    Ok(Some((html, written)))
+}
+
+/// The page head, the labels and the verdict line.
+fn header_html(report: &Report, labels: &ReportLabels) -> String {
     let mut html = String::new();
     let _ = write!(
         html,
@@ -428,7 +468,15 @@ pub fn write_report(
             );
         }
     }
-    html.push_str(
+    for line in report.missing_lines() {
+        let _ = write!(html, "<p class=\"failtxt\">{}</p>", esc(&line));
+    }
+    html
+}
+
+/// The table of tensors in pipeline order and the lists of unshared names.
+fn table_html(report: &Report) -> String {
+    let mut html = String::from(
         "<h2>Tensors in pipeline order</h2><table><tr><th>#</th><th class=\"name\">tensor</th>\
          <th>stage</th><th>dtype A / B</th><th>shape</th><th>max |a-b|</th><th>max rel</th>\
          <th>max ULP</th><th>over</th><th>atol, rtol, frac</th><th>non-finite</th><th>status</th></tr>",
@@ -452,16 +500,7 @@ pub fn write_report(
             let _ = write!(html, "<p>{title}: <code>{}</code></p>", list.join(", "));
         }
     }
-    html.push_str("<h2>Images</h2>");
-    if sections.is_empty() {
-        html.push_str("<p>No image-like tensor is shared by both dumps.</p>");
-    } else {
-        html.push_str(&sections);
-    }
-    html.push_str("</body></html>\n");
-    let index = dir.join("index.html");
-    write_atomic(&index, html.as_bytes())?;
-    Ok(ReportFiles { index, images })
+    html
 }
 
 #[cfg(test)]

@@ -12,7 +12,7 @@
 //!   (copied from the Rust run) is identical.
 
 use crate::torch_reference_common as common;
-use focalpose::dump::compare::{compare, Stage, Tolerance, Tolerances};
+use focalpose::dump::compare::{compare, compare_with, Stage, Tolerance, Tolerances};
 use focalpose::pipeline::DumpLevel;
 
 const STAGES: [Stage; 4] = [Stage::Geometry, Stage::Crop, Stage::Render, Stage::Network];
@@ -31,7 +31,14 @@ fn check_case(name: &str) {
         "dumps/torch_{name}_f32.safetensors"
     )));
     let rust32 = common::run_case::<f32>(&c, DumpLevel::Images);
-    let r = compare(&torch32, &rust32, &Tolerances::default());
+    // The torch loop writes no projected points (`points_uv`) and the
+    // images of the first iteration only.
+    let no_uv = [
+        "iter*/points_uv".to_string(),
+        "iter*/crop".to_string(),
+        "iter*/render".to_string(),
+    ];
+    let r = compare_with(&torch32, &rust32, &Tolerances::default(), &no_uv);
     assert!(r.passed(), "{name} f32 vs torch float32:\n{}", r.to_text());
     assert!(
         r.only_in_a.is_empty(),
@@ -81,7 +88,7 @@ fn check_case(name: &str) {
         },
         network: tight,
     };
-    let r = compare(&torch64, &rust64, &tols);
+    let r = compare_with(&torch64, &rust64, &tols, &no_uv);
     assert!(
         r.passed(),
         "{name} f64 vs torch float64 at 1e-9:\n{}",
@@ -170,7 +177,9 @@ fn perturbed_caught_against_a_fresh_rust_run() {
     let committed = common::read_dump(&common::golden(&format!(
         "dumps/rust_{CASE}_f32.safetensors"
     )));
-    let r = compare(&committed, &rust, &Tolerances::default());
+    // The committed dump keeps the images of the first crop only.
+    let images = ["iter*/crop".to_string(), "iter*/render".to_string()];
+    let r = compare_with(&committed, &rust, &Tolerances::default(), &images);
     assert!(r.passed() && r.only_in_a.is_empty(), "{}", r.to_text());
 }
 

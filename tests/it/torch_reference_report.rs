@@ -17,7 +17,7 @@
 use crate::support::root;
 use std::path::{Path, PathBuf};
 
-use focalpose::dump::compare::{compare, Tolerances};
+use focalpose::dump::compare::{compare, compare_with, Tolerances};
 use focalpose::dump::report::{file_stem, is_image_like, write_report, ReportLabels};
 use focalpose::dump::Dump;
 use focalpose::Error;
@@ -187,7 +187,14 @@ fn hook_dump_equals_the_reference_dump() {
     let reference = common::read_dump(&common::golden(
         "dumps/torch_paper_cars_toycar_f32.safetensors",
     ));
-    let rep = compare(&hook, &reference, &Tolerances::exact());
+    // The hook records the images of the first iteration only, and no
+    // projected points.
+    let images = [
+        "iter*/points_uv".to_string(),
+        "iter*/crop".to_string(),
+        "iter*/render".to_string(),
+    ];
+    let rep = compare_with(&hook, &reference, &Tolerances::exact(), &images);
     assert!(rep.passed(), "{}", rep.to_text());
     assert!(rep.only_in_a.is_empty(), "{:?}", rep.only_in_a);
     // the hook records every name but points_uv (not returned by crop_inputs)
