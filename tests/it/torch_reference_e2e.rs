@@ -31,9 +31,11 @@ fn check_case(name: &str) {
         "dumps/torch_{name}_f32.safetensors"
     )));
     let rust32 = common::run_case::<f32>(&c, DumpLevel::Images);
-    // The torch loop writes no projected points (`points_uv`) and the
-    // images of the first iteration only.
+    // The torch loop writes no projected points (`points_uv`), no mesh
+    // points (it reads them from the OBJ itself) and the images of the
+    // first iteration only.
     let no_uv = [
+        "points/*".to_string(),
         "iter*/points_uv".to_string(),
         "iter*/crop".to_string(),
         "iter*/render".to_string(),
@@ -178,7 +180,7 @@ fn perturbed_caught_against_a_fresh_rust_run() {
         "dumps/rust_{CASE}_f32.safetensors"
     )));
     // The committed dump keeps the images of the first crop only.
-    let images = ["iter*/crop".to_string(), "iter*/render".to_string()];
+    let images = ["points/*".to_string(), "iter*/crop".to_string(), "iter*/render".to_string()];
     let r = compare_with(&committed, &rust, &Tolerances::default(), &images);
     assert!(r.passed() && r.only_in_a.is_empty(), "{}", r.to_text());
 }

@@ -190,6 +190,7 @@ fn hook_dump_equals_the_reference_dump() {
     // The hook records the images of the first iteration only, and no
     // projected points.
     let images = [
+        "points/*".to_string(),
         "iter*/points_uv".to_string(),
         "iter*/crop".to_string(),
         "iter*/render".to_string(),
