@@ -270,9 +270,12 @@ pub fn cli_numbers(data: &[u8]) -> Result<()> {
     Ok(())
 }
 
+/// A fuzz target: its input bytes to a typed result (never a panic).
+pub type Target = fn(&[u8]) -> Result<()>;
+
 /// Every target by name (the fuzz crate's binaries and the replay test
 /// iterate this list).
-pub const TARGETS: [(&str, fn(&[u8]) -> Result<()>); 9] = [
+pub const TARGETS: [(&str, Target); 9] = [
     ("obj", obj),
     ("image", image),
     ("safetensors", safetensors),

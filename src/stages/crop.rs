@@ -152,7 +152,7 @@ pub fn roi_align<T: Real>(
     sampling_ratio: usize,
 ) -> Result<Tensor<T>> {
     let s = image.shape();
-    if s.len() != 3 || s.iter().any(|&d| d == 0) {
+    if s.len() != 3 || s.contains(&0) {
         return Err(Error::shape(
             "roi_align: image",
             "C x H x W, all > 0",

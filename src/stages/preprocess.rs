@@ -255,7 +255,7 @@ pub fn mask_bbox(mask: &[u8], h: usize, w: usize) -> Option<BBox<f64>> {
             }
         }
     }
-    (x1 != usize::MAX).then(|| BBox {
+    (x1 != usize::MAX).then_some(BBox {
         x1: x1 as f64,
         y1: y1 as f64,
         x2: x2 as f64,

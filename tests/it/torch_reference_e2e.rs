@@ -180,7 +180,11 @@ fn perturbed_caught_against_a_fresh_rust_run() {
         "dumps/rust_{CASE}_f32.safetensors"
     )));
     // The committed dump keeps the images of the first crop only.
-    let images = ["points/*".to_string(), "iter*/crop".to_string(), "iter*/render".to_string()];
+    let images = [
+        "points/*".to_string(),
+        "iter*/crop".to_string(),
+        "iter*/render".to_string(),
+    ];
     let r = compare_with(&committed, &rust, &Tolerances::default(), &images);
     assert!(r.passed() && r.only_in_a.is_empty(), "{}", r.to_text());
 }
