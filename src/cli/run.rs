@@ -951,13 +951,14 @@ fn prepare(args: &RunArgs) -> Result<Prepared> {
     };
     let (mut cfg, dtype_f64) = match &replay {
         Some(src) => (src.config.clone(), src.dtype_f64),
-        None => (
-            Config::new(
+        None => {
+            let mut cfg = Config::new(
                 args.profile.unwrap_or(ProfileArg::Paper).into(),
                 args.dataset.unwrap_or(DatasetArg::Pix3d).into(),
-            ),
-            args.f64,
-        ),
+            );
+            cfg.mesh_points = crate::base::config::MeshPointsSource::MeshVertices;
+            (cfg, args.f64)
+        }
     };
     let max_iter = crate::base::limits::Limits::global().max_iterations;
     if let Some(n) = args.iterations {

@@ -19,6 +19,7 @@ fn tmp(name: &str) -> PathBuf {
 
 fn config() -> Config {
     let mut c = Config::release(DsKind::Pix3d);
+    c.mesh_points = focalpose::config::MeshPointsSource::MeshVertices;
     c.n_refiner = 2;
     c.net_h = 60;
     c.net_w = 80;
@@ -27,7 +28,7 @@ fn config() -> Config {
 
 fn run(root: &Path, p: PredictorChoice<f64>, shard: Option<(usize, usize)>) -> EvalResults {
     let ds = pix3d::load(root, &root.join("pix3d.json"), &[], None).unwrap();
-    let meshes = MeshCache::load(&ds.root, &ds.samples, &MeshLocator::Pix3d);
+    let meshes = MeshDb::for_samples(&ds.root, &ds.samples, &MeshLocator::Pix3d);
     run_dataset(
         &ds,
         &meshes,
@@ -131,7 +132,7 @@ fn missing_image_is_a_failure_and_cli_exits_1() {
     assert_eq!(res.failures.len(), 1);
     assert_eq!(res.failures[0].id, "img/chair/0001.png");
     assert!(
-        res.failures[0].reason.contains("0001.png"),
+        res.failures[0].reason.to_string().contains("0001.png"),
         "{}",
         res.failures[0].reason
     );
