@@ -30,20 +30,6 @@ pub fn parse_numbers(flag: &str, s: &str, n: usize) -> Result<Vec<f64>> {
         .collect()
 }
 
-/// Refuse to overwrite an existing output unless `force`.
-pub fn check_output(flag: &str, path: &std::path::Path, force: bool) -> Result<()> {
-    if !force && path.exists() {
-        return Err(Error::invalid(
-            flag,
-            format!(
-                "{} already exists (use --force to overwrite)",
-                path.display()
-            ),
-        ));
-    }
-    Ok(())
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -728,10 +728,19 @@ fn run_typed<T: Real + IntoDumpData>(args: &RunArgs, prep: Prepared) -> Result<i
         _ => None,
     };
     let renderer = load_renderer_with(&args.mesh, &load_options(args.texture_fallback))?;
-    let mut pipe = Pipeline::<T>::new(
+    // Mesh vertices for a fresh run; a replayed dump's own points rule
+    // (release-trimesh points are read from the OBJ file).
+    let points = crate::pipeline::MeshPoints::<T>::for_run(
+        &cfg,
+        renderer.mesh(),
+        Some(args.mesh.as_path()),
+        &[],
+    )?;
+    let mut pipe = Pipeline::<T>::with_points(
         cfg.clone(),
         renderer.clone(),
         (picture.height, picture.width),
+        points,
     )?;
     pipe.dump_level = args.dump_level.into();
     pipe.keep_dump = args.dump.is_some();

@@ -14,6 +14,7 @@ use super::run::{RunGeometry, StageKind};
 
 /// What a predictor sees at one iteration.
 pub struct IterationInput<'a, T> {
+    /// Coarse or refiner.
     pub stage: StageKind,
     /// 1-based iteration number over the whole run.
     pub index: usize,
@@ -48,7 +49,9 @@ pub trait Predictor<T: Real> {
 
 /// The coarse and refiner networks (SPEC 3).
 pub struct NetworkPredictor<T> {
+    /// The coarse network (iteration 1).
     pub coarse: Arc<FocalPoseNet<T>>,
+    /// The refiner network (every later iteration).
     pub refiner: Arc<FocalPoseNet<T>>,
 }
 
@@ -84,7 +87,9 @@ impl<T: Real> Predictor<T> for NetworkPredictor<T> {
 /// Predicts the exact inverse update towards a known target (the paper's
 /// v-hat, SPEC 4.5): the loop lands on the target in one iteration.
 pub struct OraclePredictor<T> {
+    /// The target `TCO*` (loop frame).
     pub target_pose: Pose<T>,
+    /// The target K (loop frame; only `fx` is used, SPEC 4.5).
     pub target_k: Intrinsics<T>,
 }
 
@@ -114,6 +119,7 @@ impl<T: Real> Predictor<T> for OraclePredictor<T> {
 
 /// Feeds the outputs (and features, taps) recorded in another run's dump.
 pub struct ReplayPredictor {
+    /// The dump whose `iterNN/outputs` (and features, taps) are fed back.
     pub dump: Dump,
 }
 

@@ -25,7 +25,9 @@ pub const SAMPLING_RATIO: usize = 4;
 /// Which network an iteration uses.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum StageKind {
+    /// The coarse network (from `theta^0`).
     Coarse,
+    /// The refiner network.
     Refiner,
 }
 
@@ -50,6 +52,7 @@ impl<T: Real> Observation<T> {
 
 /// The fixed geometry of a run: configuration, crop points, image size.
 pub struct RunGeometry<T> {
+    /// The run's configuration.
     pub config: Config,
     /// Points used for crop boxes (release: the 2000-point subset).
     pub crop_points: Vec<Vec3<T>>,
@@ -212,9 +215,11 @@ struct CropStage<T> {
 
 /// A configured render-and-compare run over one mesh.
 pub struct Pipeline<T> {
+    /// Configuration, crop points and image size.
     pub geometry: RunGeometry<T>,
     /// Points used by the initialisation (release: all mesh points).
     pub init_points: Vec<Vec3<T>>,
+    /// The mesh's renderer.
     pub renderer: Arc<Renderer>,
     /// What the dump holds per iteration (when [`Pipeline::keep_dump`]).
     pub dump_level: DumpLevel,

@@ -297,6 +297,7 @@ fn thousand_f32_iterations_render_the_drifted_rotation_in_both_profiles() {
         cfg.net_h = 24;
         cfg.net_w = 32;
         cfg.n_refiner = 999;
+        cfg.mesh_points = focalpose::config::MeshPointsSource::MeshVertices;
         let (h, w) = cfg.full_image_size();
         let mut pipe = Pipeline::<f32>::new(cfg, renderer.clone(), (h, w)).unwrap();
         pipe.keep_dump = false;
@@ -348,7 +349,8 @@ fn spin_dump(
     iterations: usize,
     bad_from: Option<usize>,
 ) {
-    let cfg = Config::new(profile, dataset);
+    let mut cfg = Config::new(profile, dataset);
+    cfg.mesh_points = focalpose::config::MeshPointsSource::MeshVertices;
     let mut d = Dump::new();
     d.meta
         .insert("profile".into(), serde_json::to_value(cfg.profile).unwrap());
