@@ -801,7 +801,7 @@ fn run_typed<T: Real + IntoDumpData>(args: &RunArgs, prep: Prepared) -> Result<i
             dump.meta.insert(key.into(), v);
         }
     };
-    let result = match pipe.run_partial(&obs, predictor.as_mut()) {
+    let mut result = match pipe.run_partial(&obs, predictor.as_mut()) {
         Ok(r) => r,
         Err(failure) => {
             let mut e = failure.located_error();
@@ -822,7 +822,9 @@ fn run_typed<T: Real + IntoDumpData>(args: &RunArgs, prep: Prepared) -> Result<i
         }
     };
     if let Some(d) = &args.dump {
-        let mut dump = result.dump.clone();
+        // Moved out, not cloned: an images-level dump is megabytes per
+        // iteration.
+        let mut dump = std::mem::take(&mut result.dump);
         annotate(&mut dump);
         dump.write(d)?;
     }
