@@ -727,7 +727,20 @@ fn run_typed<T: Real + IntoDumpData>(args: &RunArgs, prep: Prepared) -> Result<i
         }
         _ => None,
     };
-    let renderer = load_renderer_with(&args.mesh, &load_options(args.texture_fallback))?;
+    let renderer = load_renderer_with(&args.mesh, &load_options(args.texture_fallback)).map_err(
+        |e| match e {
+            Error::Format { path, mut detail }
+                if !args.texture_fallback && detail.contains("MTL file") =>
+            {
+                detail.push_str(
+                    " (--texture-fallback loads the mesh with the default colour, as PyBullet \
+                     and trimesh do)",
+                );
+                Error::Format { path, detail }
+            }
+            e => e,
+        },
+    )?;
     // Mesh vertices for a fresh run; a replayed dump's own points rule
     // (release-trimesh points are read from the OBJ file).
     let points = crate::pipeline::MeshPoints::<T>::for_run(

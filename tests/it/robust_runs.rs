@@ -456,7 +456,10 @@ fn item2_missing_mtl_is_an_error_naming_it_and_loads_with_texture_fallback() {
     a.retain(|x| x != "--texture-fallback");
     let (code, _, err) = run(&a);
     assert_eq!(code, 2, "{err}");
-    assert!(err.contains("gone.mtl"), "{err}");
+    assert!(
+        err.contains("gone.mtl") && err.contains("--texture-fallback"),
+        "{err}"
+    );
     // With --texture-fallback: one warning naming the file, then the run
     // (the convergence test checks the result).
     let (code, _, err) = run(&c.oracle_args());
