@@ -4,7 +4,9 @@
 //! (GFLOP = 2 x MACs). Baselines (torch eager, torch inductor,
 //! onnxruntime) on the same shapes and threads: `benches/baselines.py`.
 //!
-//! Run: `cargo bench --bench resnet -- --sample-size 10`.
+//! Run: `cargo bench --bench resnet -- --sample-size 10`; only the
+//! per-layer tables: `FOCALPOSE_PROFILE_ONLY=1 cargo bench --profile release
+//! --bench resnet`.
 
 use criterion::{criterion_group, criterion_main, Criterion};
 use focalpose::resnet::{generate_input, generate_weights, FocalPoseNet, ResNetConfig};
@@ -58,11 +60,61 @@ fn print_profile<T: Real>(net: &FocalPoseNet<T>, x: &Tensor<T>, label: &str, thr
     }
 }
 
+fn gemm_shapes() {
+    use focalpose::resnet::layers::gemm;
+    let p = pool(1);
+    for (m, n, k) in [
+        (1024, 1024, 1024),
+        (64, 1024, 64),
+        (64, 1024, 256),
+        (256, 1024, 64),
+        (64, 4800, 576),
+        (64, 800, 294),
+        (128, 1200, 1152),
+        (256, 300, 2304),
+        (1024, 300, 256),
+        (512, 80, 4608),
+        (2048, 80, 512),
+    ] {
+        let a: Vec<f32> = (0..m * k).map(|i| (i % 7) as f32 * 0.1).collect();
+        let b: Vec<f32> = (0..k * n).map(|i| (i % 5) as f32 * 0.1).collect();
+        let mut c = vec![0f32; m * n];
+        let mut best = f64::INFINITY;
+        let reps = (2e8 / (m * n * k) as f64).ceil() as usize;
+        for _ in 0..5 {
+            let t0 = std::time::Instant::now();
+            for _ in 0..reps {
+                p.install(|| gemm(m, n, k, &a, k, &b, n, &mut c, n));
+            }
+            best = best.min(t0.elapsed().as_secs_f64() / reps as f64);
+        }
+        eprintln!(
+            "gemm m={m:5} n={n:5} k={k:5}: {:7.3} ms {:6.1} GFLOP/s",
+            best * 1e3,
+            2.0 * (m * n * k) as f64 / best / 1e9
+        );
+    }
+}
+
 fn bench(c: &mut Criterion) {
     let cfg = ResNetConfig::resnet50();
     let sd = generate_weights(&cfg, 1);
     let n32 = FocalPoseNet::<f32>::from_state_dict(&cfg, &sd).unwrap();
     let n64 = FocalPoseNet::<f64>::from_state_dict(&cfg, &sd).unwrap();
+    // `FOCALPOSE_GEMM_SHAPES=1`: GFLOP/s of the GEMM alone on the network's
+    // shapes (m = cout, n = output pixels per call, k = cin k^2), 1 thread.
+    if std::env::var_os("FOCALPOSE_GEMM_SHAPES").is_some() {
+        gemm_shapes();
+        return;
+    }
+    // `FOCALPOSE_PROFILE_ONLY=1`: only the per-layer tables (quick).
+    if std::env::var_os("FOCALPOSE_PROFILE_ONLY").is_some() {
+        let x = generate_input(1, "bench", &[1, 6, 240, 320]);
+        print_profile(&n32, &x, "f32 240x320", 1);
+        print_profile(&n32, &x, "f32 240x320", 2);
+        print_profile(&n64, &x.cast(), "f64 240x320", 1);
+        return;
+    }
     let mut g = c.benchmark_group("resnet50_forward");
     g.sample_size(10)
         .warm_up_time(Duration::from_secs(1))

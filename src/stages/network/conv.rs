@@ -23,6 +23,7 @@
 //! reduction, and nothing depends on the batch.
 
 use super::gemm::{gemm, gemm_raw, SharedOut};
+use super::pool;
 use crate::Real;
 use rayon::prelude::*;
 
@@ -136,7 +137,9 @@ impl<T: Real> ConvBn<T> {
                 self.forward_1x1(x, ho * wo, residual, relu)
             } else {
                 let sub = self.subsample(x, h, w, ho, wo);
-                self.forward_1x1(&sub, ho * wo, residual, relu)
+                let out = self.forward_1x1(&sub, ho * wo, residual, relu);
+                pool::give(sub);
+                out
             }
         } else {
             self.forward_im2col(x, h, w, ho, wo, residual, relu)
@@ -149,7 +152,7 @@ impl<T: Real> ConvBn<T> {
     fn subsample(&self, x: &[T], h: usize, w: usize, ho: usize, wo: usize) -> Vec<T> {
         let s = self.stride;
         let hw = ho * wo;
-        let mut v = vec![T::zero(); self.cin * hw];
+        let mut v = pool::filled(self.cin * hw, T::zero());
         v.par_chunks_mut(hw).enumerate().for_each(|(c, dst)| {
             let src = &x[c * h * w..(c + 1) * h * w];
             for oy in 0..ho {
@@ -263,7 +266,7 @@ impl<T: Real> ConvBn<T> {
             );
         }
         self.forward_whole(hw, residual, relu, |out| {
-            let mut cols = vec![T::zero(); kk * rows_per_chunk * wo];
+            let mut cols = pool::filled(kk * rows_per_chunk * wo, T::zero());
             let mut r0 = 0;
             while r0 < ho {
                 let r1 = (r0 + rows_per_chunk).min(ho);
@@ -282,6 +285,7 @@ impl<T: Real> ConvBn<T> {
                 );
                 r0 = r1;
             }
+            pool::give(cols);
         })
     }
 
@@ -303,7 +307,7 @@ impl<T: Real> ConvBn<T> {
         // Uninitialised storage: every element is written (tile by tile by
         // `tile_init`) before `set_len`.
         let len = self.cout * hw;
-        let mut out: Vec<T> = Vec::with_capacity(len);
+        let mut out: Vec<T> = pool::take(len);
         let optr = SharedOut(out.as_mut_ptr());
         (0..ntasks).into_par_iter().for_each(|t| {
             let (c0, n) = tile(t);
@@ -363,7 +367,7 @@ impl<T: Real> ConvBn<T> {
         relu: bool,
         gemm: impl FnOnce(&mut [T]),
     ) -> Vec<T> {
-        let mut out = vec![T::zero(); self.cout * hw];
+        let mut out = pool::filled(self.cout * hw, T::zero());
         out.par_chunks_mut(hw)
             .zip(self.b.par_iter())
             .for_each(|(row, &b)| row.fill(b));

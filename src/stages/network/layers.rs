@@ -16,7 +16,7 @@ use rayon::prelude::*;
 pub fn maxpool3s2<T: Real>(x: &[T], c: usize, h: usize, w: usize) -> (Vec<T>, usize, usize) {
     let ho = (h + 2 - 3) / 2 + 1;
     let wo = (w + 2 - 3) / 2 + 1;
-    let mut out = vec![T::zero(); c * ho * wo];
+    let mut out = super::pool::filled(c * ho * wo, T::zero());
     out.par_chunks_mut(ho * wo)
         .enumerate()
         .for_each(|(ci, dst)| {

@@ -19,6 +19,7 @@ pub mod conv;
 pub mod gemm;
 pub mod generate;
 pub mod layers;
+mod pool;
 
 pub use crate::io::checkpoint::StateDict;
 pub use generate::{generate_input, generate_weights};
@@ -264,16 +265,12 @@ fn timed<R>(prof: &mut Prof<'_>, kind: &'static str, macs: u64, f: impl FnOnce()
 
 impl<T: Real> Block<T> {
     fn forward(&self, x: &[T], h: usize, w: usize, prof: &mut Prof<'_>) -> (Vec<T>, usize, usize) {
-        let identity_owned;
-        let identity: &[T] = match &self.downsample {
-            Some(d) => {
-                identity_owned = timed(prof, "downsample1x1", d.macs(h, w), || {
-                    d.forward(x, h, w, None, false).0
-                });
-                &identity_owned
-            }
-            None => x,
-        };
+        let identity_owned: Option<Vec<T>> = self.downsample.as_ref().map(|d| {
+            timed(prof, "downsample1x1", d.macs(h, w), || {
+                d.forward(x, h, w, None, false).0
+            })
+        });
+        let identity: &[T] = identity_owned.as_deref().unwrap_or(x);
         let n = self.convs.len();
         let mut cur: Option<(Vec<T>, usize, usize)> = None;
         for (i, c) in self.convs.iter().enumerate() {
@@ -283,9 +280,15 @@ impl<T: Real> Block<T> {
             };
             let res = if i + 1 == n { Some(identity) } else { None };
             let kind = if c.k == 1 { "conv1x1" } else { "conv3x3" };
-            cur = Some(timed(prof, kind, c.macs(ih, iw), || {
+            let next = timed(prof, kind, c.macs(ih, iw), || {
                 c.forward(input, ih, iw, res, true)
-            }));
+            });
+            if let Some((done, _, _)) = cur.replace(next) {
+                pool::give(done);
+            }
+        }
+        if let Some(d) = identity_owned {
+            pool::give(d);
         }
         cur.expect("a block has convolutions")
     }
@@ -488,7 +491,9 @@ impl<T: Real> FocalPoseNet<T> {
             self.stem.forward(x, h, w, None, true)
         });
         let (mut y, mut h, mut w) = timed(prof, "maxpool", 0, || {
-            maxpool3s2(&y, self.cfg.stem_width, sh, sw)
+            let pooled = maxpool3s2(&y, self.cfg.stem_width, sh, sw);
+            pool::give(y);
+            pooled
         });
         let mut tapped = Vec::new();
         let mut c = self.cfg.stem_width;
@@ -496,7 +501,8 @@ impl<T: Real> FocalPoseNet<T> {
             for b in stage {
                 let (ny, nh, nw) = b.forward(&y, h, w, prof);
                 c = b.convs.last().expect("convs").cout;
-                (y, h, w) = (ny, nh, nw);
+                pool::give(std::mem::replace(&mut y, ny));
+                (h, w) = (nh, nw);
             }
             if taps {
                 tapped.push((y.clone(), [c, h, w]));
@@ -508,6 +514,7 @@ impl<T: Real> FocalPoseNet<T> {
             out.extend(self.focal_fc.forward(&feat));
             (feat, out)
         });
+        pool::give(y);
         (out, feat, tapped)
     }
 
