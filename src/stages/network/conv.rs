@@ -152,16 +152,14 @@ impl<T: Real> ConvBn<T> {
     fn subsample(&self, x: &[T], h: usize, w: usize, ho: usize, wo: usize) -> Vec<T> {
         let s = self.stride;
         let hw = ho * wo;
-        let mut v = pool::filled(self.cin * hw, T::zero());
-        v.par_chunks_mut(hw).enumerate().for_each(|(c, dst)| {
+        pool::rows(self.cin, hw, |c, dst| {
             let src = &x[c * h * w..(c + 1) * h * w];
             for oy in 0..ho {
                 for ox in 0..wo {
-                    dst[oy * wo + ox] = src[oy * s * w + ox * s];
+                    dst[oy * wo + ox].write(src[oy * s * w + ox * s]);
                 }
             }
-        });
-        v
+        })
     }
 
     /// A 1x1 convolution as `W * src` (`src` is `cin x hw`): fixed column
@@ -367,10 +365,11 @@ impl<T: Real> ConvBn<T> {
         relu: bool,
         gemm: impl FnOnce(&mut [T]),
     ) -> Vec<T> {
-        let mut out = pool::filled(self.cout * hw, T::zero());
-        out.par_chunks_mut(hw)
-            .zip(self.b.par_iter())
-            .for_each(|(row, &b)| row.fill(b));
+        let mut out = pool::rows(self.cout, hw, |co, row| {
+            for v in row {
+                v.write(self.b[co]);
+            }
+        });
         gemm(&mut out);
         if residual.is_some() || relu {
             epilogue(&mut out, hw, residual, relu);

@@ -9,36 +9,32 @@
 pub use super::conv::{ConvBn, BN_EPS, IM2COL_LIMIT, IM2COL_MIN_COLS, MIN_TASKS, TILE_COLS};
 pub use super::gemm::gemm;
 use crate::Real;
-use rayon::prelude::*;
 
 /// Max-pool 3x3, stride 2, padding 1 over one sample (`c x h x w`):
 /// padded positions never win (only in-bounds inputs are compared).
 pub fn maxpool3s2<T: Real>(x: &[T], c: usize, h: usize, w: usize) -> (Vec<T>, usize, usize) {
     let ho = (h + 2 - 3) / 2 + 1;
     let wo = (w + 2 - 3) / 2 + 1;
-    let mut out = super::pool::filled(c * ho * wo, T::zero());
-    out.par_chunks_mut(ho * wo)
-        .enumerate()
-        .for_each(|(ci, dst)| {
-            let src = &x[ci * h * w..(ci + 1) * h * w];
-            for oy in 0..ho {
-                let y0 = (oy * 2).saturating_sub(1);
-                let y1 = (oy * 2 + 2).min(h);
-                for ox in 0..wo {
-                    let x0 = (ox * 2).saturating_sub(1);
-                    let x1 = (ox * 2 + 2).min(w);
-                    // Same scan order as before (row-major over the
-                    // window, first element wins ties), as selects.
-                    let mut m = src[y0 * w + x0];
-                    for yy in y0..y1 {
-                        for &v in &src[yy * w + x0..yy * w + x1] {
-                            m = if v > m { v } else { m };
-                        }
+    let out = super::pool::rows(c, ho * wo, |ci, dst| {
+        let src = &x[ci * h * w..(ci + 1) * h * w];
+        for oy in 0..ho {
+            let y0 = (oy * 2).saturating_sub(1);
+            let y1 = (oy * 2 + 2).min(h);
+            for ox in 0..wo {
+                let x0 = (ox * 2).saturating_sub(1);
+                let x1 = (ox * 2 + 2).min(w);
+                // Same scan order as before (row-major over the
+                // window, first element wins ties), as selects.
+                let mut m = src[y0 * w + x0];
+                for yy in y0..y1 {
+                    for &v in &src[yy * w + x0..yy * w + x1] {
+                        m = if v > m { v } else { m };
                     }
-                    dst[oy * wo + ox] = m;
                 }
+                dst[oy * wo + ox].write(m);
             }
-        });
+        }
+    });
     (out, ho, wo)
 }
 

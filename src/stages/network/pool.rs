@@ -79,3 +79,25 @@ pub(super) fn give<T: Real>(v: Vec<T>) {
         give_to(&POOL_F64, cast_vec::<T, f64>(v));
     }
 }
+
+/// A buffer of `rows * row_len` elements built row by row in parallel:
+/// `fill(r, row)` must write every element of `row` (row `r`); the rows are
+/// not zeroed first.
+pub(super) fn rows<T: Real>(
+    rows: usize,
+    row_len: usize,
+    fill: impl Fn(usize, &mut [std::mem::MaybeUninit<T>]) + Sync,
+) -> Vec<T> {
+    use rayon::prelude::*;
+    let len = rows * row_len;
+    let mut v = take::<T>(len);
+    if len > 0 {
+        v.spare_capacity_mut()[..len]
+            .par_chunks_mut(row_len)
+            .enumerate()
+            .for_each(|(r, row)| fill(r, row));
+    }
+    // SAFETY: `fill` wrote every element of each of the `rows` rows.
+    unsafe { v.set_len(len) };
+    v
+}
