@@ -7,8 +7,10 @@ the same shape, batch 1, float32, and the same thread count.
 Usage (repository root, after `cargo build --release`):
   /work/venv/py/bin/python benches/baselines.py --threads 2 --shape 240x320
   /work/venv/py/bin/python benches/baselines.py --threads 1 --shape 240x320 --inductor
+  /work/venv/py/bin/python benches/baselines.py --threads 1 --rounds 10 --repeat 5
 Prints one line per runtime: min / median ms, GFLOP/s, and the ratio to
-onnxruntime.
+onnxruntime. With --rounds, onnxruntime and the Rust CLI (f32, f64) are
+interleaved round by round (fairer on a shared machine) and torch is skipped.
 """
 import argparse
 import os
@@ -58,6 +60,45 @@ def rust_cpu_ms(cmd, env, repeat):
     return (run(repeat) - run(0)) * 1e3 / repeat
 
 
+def rust_forward(a, cmd, env):
+    """(min, median) ms of one `focalpose forward --repeat` run."""
+    p = subprocess.run(cmd + ["--repeat", str(a.repeat)], env=env, capture_output=True, text=True)
+    line = [l for l in p.stderr.splitlines() if l.startswith("forward_ms")]
+    if not line:
+        raise RuntimeError("rust forward failed: " + p.stderr)
+    kv = dict(t.split("=") for t in line[0].split()[1:])
+    return float(kv["min"]), float(kv["median"])
+
+
+def interleaved(a, d, sess, xn, sd, gflop, h, w):
+    """Rounds of: onnxruntime --repeat runs, Rust f32, Rust f64 (each its own
+    --repeat runs); prints the min of the per-round minima and the median of
+    the per-round medians, and the ratios."""
+    from safetensors.numpy import save_file
+    wpath = os.path.join(d, "w.safetensors")
+    save_file({k: v.numpy() for k, v in sd.items() if not k.endswith("num_batches_tracked")}, wpath)
+    ipath = os.path.join(d, "x.safetensors")
+    save_file({"input": xn}, ipath)
+    env = dict(os.environ, RAYON_NUM_THREADS=str(a.threads))
+    cmd = [a.binary, "forward", "--weights", wpath, "--input", ipath, "-o", os.path.join(d, "y.safetensors")]
+    name = sess.get_inputs()[0].name
+    runs = {"onnxruntime": [], "focalpose f32": [], "focalpose f64": []}
+    for _ in range(a.rounds):
+        runs["onnxruntime"].append(timeit(lambda: sess.run(None, {name: xn}), a.repeat))
+        runs["focalpose f32"].append(rust_forward(a, cmd, env))
+        runs["focalpose f64"].append(rust_forward(a, cmd + ["--f64"], env))
+    os.system("uptime")
+    print(f"shape 1x6x{h}x{w}, {a.threads} threads, {gflop:.2f} GFLOP, {a.rounds} rounds x {a.repeat} runs, "
+          f"interleaved")
+    res = {k: (min(r[0] for r in v), sorted(r[1] for r in v)[len(v) // 2]) for k, v in runs.items()}
+    ref = res["onnxruntime"]
+    for k, (mn, md) in res.items():
+        print(f"{k:>16}: min {mn:8.2f} ms  median {md:8.2f} ms  {gflop / mn * 1e3:7.1f} GFLOP/s (at min)  "
+              f"ratio to onnxruntime min {mn / ref[0]:5.2f} median {md / ref[1]:5.2f}")
+    f32, f64 = res["focalpose f32"], res["focalpose f64"]
+    print(f"f64 / f32: min {f64[0] / f32[0]:.2f} median {f64[1] / f32[1]:.2f}")
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--threads", type=int, default=2)
@@ -65,6 +106,9 @@ def main():
     ap.add_argument("--repeat", type=int, default=20)
     ap.add_argument("--inductor", action="store_true", help="also time torch.compile (slow to compile)")
     ap.add_argument("--binary", default="target/release/focalpose")
+    ap.add_argument("--rounds", type=int, default=0,
+                    help="interleave onnxruntime and the Rust CLI (f32 and f64) for this many rounds of "
+                         "--repeat runs each (a fairer comparison on a shared, loaded machine); skips torch")
     a = ap.parse_args()
     h, w = map(int, a.shape.split("x"))
     torch.set_num_threads(a.threads)
@@ -117,6 +161,9 @@ def main():
         so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
         sess = ort.InferenceSession(onnx_path, so, providers=["CPUExecutionProvider"])
         xn = x.numpy()
+        if a.rounds > 0:
+            interleaved(a, d, sess, xn, sd, gflop, h, w)
+            return
         res["onnxruntime"] = timeit(lambda: sess.run(None, {sess.get_inputs()[0].name: xn}), a.repeat,
                                      "onnxruntime")
         # Rust: same weights and input through the CLI's timing mode.

@@ -264,7 +264,8 @@ impl<T: Real> ConvBn<T> {
             );
         }
         self.forward_whole(hw, residual, relu, |out| {
-            let mut cols = pool::filled(kk * rows_per_chunk * wo, T::zero());
+            // im2col writes every element of each chunk before the GEMM reads it.
+            let mut cols = pool::scratch(kk * rows_per_chunk * wo);
             let mut r0 = 0;
             while r0 < ho {
                 let r1 = (r0 + rows_per_chunk).min(ho);
@@ -450,19 +451,29 @@ impl<T: Real> ConvBn<T> {
 
 /// `row = relu?(row (+ res))`, elementwise in index order.
 fn finish_row<T: Real>(row: &mut [T], res: Option<&[T]>, relu: bool) {
-    if let Some(r) = res {
-        for (v, &rv) in row.iter_mut().zip(r) {
-            *v += rv;
+    // NaN (and -0.0) pass through the ReLU (as in torch.relu); validated
+    // inputs never produce a NaN, and the outputs are checked finite. A
+    // select, not a branch, so the loops vectorise; residual and ReLU in one
+    // pass (the same two operations per element).
+    let z = T::zero();
+    match (res, relu) {
+        (Some(r), true) => {
+            for (v, &rv) in row.iter_mut().zip(r) {
+                let s = *v + rv;
+                *v = if s < z { z } else { s };
+            }
         }
-    }
-    if relu {
-        let z = T::zero();
-        for v in row.iter_mut() {
-            // NaN (and -0.0) pass through (as in torch.relu); validated
-            // inputs never produce a NaN, and the outputs are checked
-            // finite. A select, not a branch, so the loop vectorises.
-            *v = if *v < z { z } else { *v };
+        (Some(r), false) => {
+            for (v, &rv) in row.iter_mut().zip(r) {
+                *v += rv;
+            }
         }
+        (None, true) => {
+            for v in row.iter_mut() {
+                *v = if *v < z { z } else { *v };
+            }
+        }
+        (None, false) => {}
     }
 }
 

@@ -4,9 +4,10 @@
 //! (about 6% of a ResNet-50 forward). The layers take their outputs and
 //! scratch from this pool and the forward gives them back when done.
 //!
-//! Only storage is reused: every taker overwrites each element it reads
-//! (the buffer comes back with length 0), so no value depends on the pool
-//! and the bits are unchanged.
+//! Only storage is reused: every taker writes each element before it reads
+//! it ([`take`] and [`rows`] hand out length-0 or freshly written buffers;
+//! [`scratch`] hands out stale values to im2col, which overwrites every
+//! element), so no value depends on the pool and the bits are unchanged.
 
 use crate::Real;
 use std::any::TypeId;
@@ -29,13 +30,19 @@ fn cast_vec<A: 'static, B: 'static>(v: Vec<A>) -> Vec<B> {
 }
 
 fn take_from<E: 'static>(pool: &Mutex<Vec<Vec<E>>>, len: usize) -> Option<Vec<E>> {
+    let mut v = take_stale(pool, len)?;
+    v.clear();
+    Some(v)
+}
+
+/// A pooled buffer of capacity `>= len`, its length and (initialised,
+/// stale) contents kept.
+fn take_stale<E: 'static>(pool: &Mutex<Vec<Vec<E>>>, len: usize) -> Option<Vec<E>> {
     let mut p = pool.lock().unwrap_or_else(|e| e.into_inner());
     let i = (0..p.len())
         .filter(|&i| p[i].capacity() >= len)
         .min_by_key(|&i| p[i].capacity())?;
-    let mut v = p.swap_remove(i);
-    v.clear();
-    Some(v)
+    Some(p.swap_remove(i))
 }
 
 fn give_to<E>(pool: &Mutex<Vec<Vec<E>>>, v: Vec<E>) {
@@ -64,10 +71,20 @@ pub(super) fn take<T: Real>(len: usize) -> Vec<T> {
     found.unwrap_or_else(|| Vec::with_capacity(len))
 }
 
-/// A buffer of `len` elements, all `value`.
-pub(super) fn filled<T: Real>(len: usize, value: T) -> Vec<T> {
-    let mut v = take::<T>(len);
-    v.resize(len, value);
+/// A buffer of `len` initialised elements with unspecified (stale) values,
+/// for a caller that overwrites every element before reading it: only the
+/// part beyond a reused buffer's old length is zero-filled.
+pub(super) fn scratch<T: Real>(len: usize) -> Vec<T> {
+    let found = if TypeId::of::<T>() == TypeId::of::<f32>() {
+        take_stale(&POOL_F32, len).map(cast_vec::<f32, T>)
+    } else if TypeId::of::<T>() == TypeId::of::<f64>() {
+        take_stale(&POOL_F64, len).map(cast_vec::<f64, T>)
+    } else {
+        None
+    };
+    let mut v = found.unwrap_or_else(|| Vec::with_capacity(len));
+    v.truncate(len);
+    v.resize(len, T::zero());
     v
 }
 
