@@ -55,6 +55,8 @@ pub fn textured_sphere(seg: usize) -> Mesh {
     Mesh::from_parts(pos, uv, tris, vec![Some(0); n], vec![m]).unwrap()
 }
 
+/// The benchmark view: the sphere at 1 m, focal length `H`, principal point
+/// at the image centre.
 pub fn params(h: usize, w: usize) -> RenderParams {
     // the sphere (0.6 m) at 1 m fills about 60 % of the image height
     let f = h as f64;
