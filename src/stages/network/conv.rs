@@ -23,6 +23,7 @@
 //! reduction, and nothing depends on the batch.
 
 use super::gemm::{gemm, gemm_raw, SharedOut};
+use super::pool;
 use crate::Real;
 use rayon::prelude::*;
 
@@ -136,7 +137,9 @@ impl<T: Real> ConvBn<T> {
                 self.forward_1x1(x, ho * wo, residual, relu)
             } else {
                 let sub = self.subsample(x, h, w, ho, wo);
-                self.forward_1x1(&sub, ho * wo, residual, relu)
+                let out = self.forward_1x1(&sub, ho * wo, residual, relu);
+                pool::give(sub);
+                out
             }
         } else {
             self.forward_im2col(x, h, w, ho, wo, residual, relu)
@@ -149,16 +152,14 @@ impl<T: Real> ConvBn<T> {
     fn subsample(&self, x: &[T], h: usize, w: usize, ho: usize, wo: usize) -> Vec<T> {
         let s = self.stride;
         let hw = ho * wo;
-        let mut v = vec![T::zero(); self.cin * hw];
-        v.par_chunks_mut(hw).enumerate().for_each(|(c, dst)| {
+        pool::rows(self.cin, hw, |c, dst| {
             let src = &x[c * h * w..(c + 1) * h * w];
             for oy in 0..ho {
                 for ox in 0..wo {
-                    dst[oy * wo + ox] = src[oy * s * w + ox * s];
+                    dst[oy * wo + ox].write(src[oy * s * w + ox * s]);
                 }
             }
-        });
-        v
+        })
     }
 
     /// A 1x1 convolution as `W * src` (`src` is `cin x hw`): fixed column
@@ -263,7 +264,8 @@ impl<T: Real> ConvBn<T> {
             );
         }
         self.forward_whole(hw, residual, relu, |out| {
-            let mut cols = vec![T::zero(); kk * rows_per_chunk * wo];
+            // im2col writes every element of each chunk before the GEMM reads it.
+            let mut cols = pool::scratch(kk * rows_per_chunk * wo);
             let mut r0 = 0;
             while r0 < ho {
                 let r1 = (r0 + rows_per_chunk).min(ho);
@@ -282,6 +284,7 @@ impl<T: Real> ConvBn<T> {
                 );
                 r0 = r1;
             }
+            pool::give(cols);
         })
     }
 
@@ -303,7 +306,7 @@ impl<T: Real> ConvBn<T> {
         // Uninitialised storage: every element is written (tile by tile by
         // `tile_init`) before `set_len`.
         let len = self.cout * hw;
-        let mut out: Vec<T> = Vec::with_capacity(len);
+        let mut out: Vec<T> = pool::take(len);
         let optr = SharedOut(out.as_mut_ptr());
         (0..ntasks).into_par_iter().for_each(|t| {
             let (c0, n) = tile(t);
@@ -363,10 +366,11 @@ impl<T: Real> ConvBn<T> {
         relu: bool,
         gemm: impl FnOnce(&mut [T]),
     ) -> Vec<T> {
-        let mut out = vec![T::zero(); self.cout * hw];
-        out.par_chunks_mut(hw)
-            .zip(self.b.par_iter())
-            .for_each(|(row, &b)| row.fill(b));
+        let mut out = pool::rows(self.cout, hw, |co, row| {
+            for v in row {
+                v.write(self.b[co]);
+            }
+        });
         gemm(&mut out);
         if residual.is_some() || relu {
             epilogue(&mut out, hw, residual, relu);
@@ -447,19 +451,29 @@ impl<T: Real> ConvBn<T> {
 
 /// `row = relu?(row (+ res))`, elementwise in index order.
 fn finish_row<T: Real>(row: &mut [T], res: Option<&[T]>, relu: bool) {
-    if let Some(r) = res {
-        for (v, &rv) in row.iter_mut().zip(r) {
-            *v += rv;
+    // NaN (and -0.0) pass through the ReLU (as in torch.relu); validated
+    // inputs never produce a NaN, and the outputs are checked finite. A
+    // select, not a branch, so the loops vectorise; residual and ReLU in one
+    // pass (the same two operations per element).
+    let z = T::zero();
+    match (res, relu) {
+        (Some(r), true) => {
+            for (v, &rv) in row.iter_mut().zip(r) {
+                let s = *v + rv;
+                *v = if s < z { z } else { s };
+            }
         }
-    }
-    if relu {
-        let z = T::zero();
-        for v in row.iter_mut() {
-            // NaN (and -0.0) pass through (as in torch.relu); validated
-            // inputs never produce a NaN, and the outputs are checked
-            // finite. A select, not a branch, so the loop vectorises.
-            *v = if *v < z { z } else { *v };
+        (Some(r), false) => {
+            for (v, &rv) in row.iter_mut().zip(r) {
+                *v += rv;
+            }
         }
+        (None, true) => {
+            for v in row.iter_mut() {
+                *v = if *v < z { z } else { *v };
+            }
+        }
+        (None, false) => {}
     }
 }
 
