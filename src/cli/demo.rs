@@ -1,9 +1,14 @@
 //! `focalpose demo`: the embedded default case (see [`crate::synth::demo`]).
+//! `--out` is written as a fresh temporary folder renamed into place
+//! ([`crate::eval::outdir`]); `--write-golden PATH` writes the network dump
+//! to an explicit destination (never into the source tree implicitly).
 
 use std::path::PathBuf;
 
+use crate::eval::outdir::OutDir;
+use crate::io::fs::check_outputs;
 use crate::pipeline::DumpLevel;
-use crate::synth::demo::{golden_dump_path, network_run, run_demo};
+use crate::synth::demo::{network_run, run_demo};
 use crate::Result;
 
 /// Run the embedded demo: oracle and (untrained) network predictor on a
@@ -11,25 +16,33 @@ use crate::Result;
 /// network dump against the committed golden dump.
 #[derive(Debug, clap::Args)]
 pub struct DemoArgs {
-    /// Output folder.
+    /// Output folder (missing or empty; with --force, an earlier demo
+    /// output to replace).
     #[arg(long, default_value = "demo_out")]
     pub out: PathBuf,
-    /// Regenerate the committed golden dump instead (maintainers only).
+    /// Replace an earlier focalpose output at --out, or an existing
+    /// regular file at --write-golden.
     #[arg(long)]
-    pub write_golden: bool,
+    pub force: bool,
+    /// Regenerate the golden dump into this file instead (maintainers:
+    /// `golden/demo/network_dump.safetensors` of a checkout).
+    #[arg(long, value_name = "PATH", conflicts_with = "out")]
+    pub write_golden: Option<PathBuf>,
 }
 
 /// Run; exit status 0 when the golden check passes, 1 when it does not.
 pub fn run(args: DemoArgs) -> Result<i32> {
-    if args.write_golden {
+    if let Some(path) = &args.write_golden {
+        check_outputs(&[("--write-golden", path)], &[], args.force)?;
         let case = crate::synth::demo::demo_case()?;
         let r = network_run(&case, DumpLevel::Geometry)?;
-        let path = golden_dump_path();
-        r.dump.write(&path)?;
+        r.dump.write(path)?;
         println!("wrote {}", path.display());
         return Ok(0);
     }
-    let (summary, ok) = run_demo(&args.out)?;
+    let out = OutDir::prepare("--out", &args.out, args.force, &[])?;
+    let (summary, ok) = run_demo(out.path())?;
+    out.commit()?;
     let o = &summary["oracle"]["final"];
     let n = &summary["network_untrained"];
     println!("demo written to {}", args.out.display());

@@ -1,7 +1,10 @@
 //! `focalpose eval` (issue 6; SPEC 7): score a predictions file or run the
 //! pipeline over a dataset, or merge shard outputs; writes `errors.csv`,
 //! `failures.csv`, `table.md`, `table.json` (and plots) into `--out`.
-//! Exit status: 0 all images scored, 1 some failed, 2 bad input.
+//! Exit status: 0 all images scored, 1 some failed, 2 bad input, 130
+//! interrupted. `--out` is written as a fresh temporary folder renamed into
+//! place ([`crate::eval::outdir`]): a non-empty folder is refused unless
+//! `--force`, and then only an earlier focalpose output is replaced.
 
 use std::path::PathBuf;
 
@@ -12,6 +15,7 @@ use crate::base::config::{Config, DatasetKind as DsKind};
 use crate::eval::datasets::{cars, pix3d, Dataset};
 use crate::eval::files::{merge_shards, write_outputs};
 use crate::eval::meshes::{MeshDb, MeshLocator};
+use crate::eval::outdir::OutDir;
 use crate::eval::predictions::read_predictions;
 use crate::eval::predictor::{PredictorChoice, PredictorKind};
 use crate::eval::run::{run_dataset, RunOptions};
@@ -24,7 +28,7 @@ use crate::{Error, Result};
 #[derive(Debug, Args)]
 pub struct EvalArgs {
     /// Pix3D root (reads ROOT/pix3d.json, meshes under ROOT/model/).
-    #[arg(long)]
+    #[arg(long, conflicts_with = "cars")]
     pub pix3d: Option<PathBuf>,
     /// Pix3D classes (comma-separated; default all four).
     #[arg(long, value_delimiter = ',')]
@@ -45,7 +49,7 @@ pub struct EvalArgs {
     #[arg(long)]
     pub meshes: Option<PathBuf>,
     /// Score this predictions file (JSON lines) instead of running.
-    #[arg(long)]
+    #[arg(long, conflicts_with_all = ["predictor", "profile", "net_size", "iterations", "coarse", "refiner", "sigma", "seed"])]
     pub predictions: Option<PathBuf>,
     /// Coarse network weights (with --predictor network).
     #[arg(long)]
@@ -56,9 +60,9 @@ pub struct EvalArgs {
     /// Network layout of the weights.
     #[arg(long, value_enum, default_value = "resnet50")]
     pub arch: Arch,
-    /// Width divisor of a reduced-width network.
-    #[arg(long, default_value_t = 1)]
-    pub width_divisor: usize,
+    /// Width divisor of a reduced-width network (1 = full width).
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=64))]
+    pub width_divisor: u32,
     /// Predictor of a pipeline run (network: float32, like the released
     /// code).
     #[arg(long, value_enum, default_value = "oracle")]
@@ -82,38 +86,57 @@ pub struct EvalArgs {
     #[arg(long)]
     pub shard: Option<String>,
     /// Merge these shard output directories (recomputes the table).
-    #[arg(long, num_args = 1..)]
+    #[arg(long, num_args = 1.., conflicts_with_all = ["demo", "pix3d", "cars", "predictions", "shard"])]
     pub merge: Vec<PathBuf>,
     /// Embedded default (also when no dataset is given, with 8 images): a
     /// synthetic dataset of N images of the demo chair, written under
     /// OUT/demo_dataset.
-    #[arg(long)]
-    pub demo: Option<usize>,
+    #[arg(long, conflicts_with_all = ["pix3d", "cars"], value_parser = clap::value_parser!(u64).range(1..))]
+    pub demo: Option<u64>,
     /// Write SVG plots into OUT/plots.
     #[arg(long)]
     pub plots: bool,
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
-    /// Output directory.
+    /// Output directory (missing or empty; with --force, an earlier
+    /// focalpose output to replace).
     #[arg(long)]
     pub out: PathBuf,
+    /// Replace an earlier focalpose output folder at --out (only the files
+    /// its manifest lists may be there).
+    #[arg(long)]
+    pub force: bool,
 }
 
 /// Images of the embedded default (no dataset given).
-pub const DEFAULT_DEMO_IMAGES: usize = 8;
+pub const DEFAULT_DEMO_IMAGES: u64 = 8;
 
-fn load_dataset(a: &EvalArgs) -> Result<(Dataset, MeshLocator, DsKind)> {
+/// The number of demo images (the embedded default when no dataset is
+/// given), checked against the limit; `None` for a real dataset.
+fn demo_count(a: &EvalArgs) -> Result<Option<usize>> {
     let demo = match (a.demo, &a.pix3d, &a.cars) {
         (None, None, None) => Some(DEFAULT_DEMO_IMAGES),
         (d, _, _) => d,
     };
     if let Some(n) = demo {
-        let root = a.out.join("demo_dataset");
-        let json = crate::synth::writer::write_demo_dataset(&root, n)?;
-        let ds = pix3d::load(&root, &json, &[], None)?;
-        return Ok((ds, MeshLocator::Pix3d, DsKind::Pix3d));
+        let l = crate::base::limits::Limits::global();
+        crate::base::limits::Limits::check("eval --demo N", l.max_synth_scenes, n)?;
     }
+    Ok(demo.map(|n| n as usize))
+}
+
+/// The demo dataset of `n` images, written under `out` (the temporary
+/// output folder).
+fn load_demo(out: &std::path::Path, n: usize) -> Result<(Dataset, MeshLocator, DsKind)> {
+    let root = out.join("demo_dataset");
+    let json = crate::synth::writer::write_demo_dataset(&root, n)?;
+    let ds = pix3d::load(&root, &json, &[], None)?;
+    Ok((ds, MeshLocator::Pix3d, DsKind::Pix3d))
+}
+
+/// The dataset the arguments name, its mesh locator and kind.
+fn load_dataset(a: &EvalArgs) -> Result<(Dataset, MeshLocator, DsKind)> {
     match (&a.pix3d, &a.cars) {
         (Some(root), None) => {
             let ds = pix3d::load(
@@ -149,16 +172,20 @@ fn load_dataset(a: &EvalArgs) -> Result<(Dataset, MeshLocator, DsKind)> {
 
 fn finish(
     a: &EvalArgs,
+    out: OutDir,
     res: &EvalResults,
     shard: Option<(usize, usize)>,
     len: usize,
 ) -> Result<i32> {
-    let t = write_outputs(&a.out, res, shard, len)?;
+    let t = write_outputs(out.path(), res, shard, len)?;
+    if let Some(t) = &t {
+        if a.plots {
+            crate::eval::plots::write_all(res, &out.path().join("plots"))?;
+        }
+    }
+    out.commit()?;
     if let Some(t) = &t {
         print!("{}", table_markdown(t));
-        if a.plots {
-            crate::eval::plots::write_all(res, &a.out.join("plots"))?;
-        }
     }
     for f in &res.failures {
         eprintln!("failed: image {} ({}): {}", f.index, f.id, f.reason);
@@ -184,6 +211,13 @@ fn run_config(a: &EvalArgs, kind: DsKind) -> Result<Config> {
         config.net_h = h;
         config.net_w = w;
     }
+    let l = crate::base::limits::Limits::global();
+    crate::base::limits::Limits::check("--iterations", l.max_iterations, config.n_refiner as u64)?;
+    crate::base::limits::Limits::check(
+        "--net-size H x W",
+        l.max_net_pixels,
+        (config.net_h as u64).saturating_mul(config.net_w as u64),
+    )?;
     Ok(config)
 }
 
@@ -201,7 +235,7 @@ fn run_pipeline(
         (Some(c), Some(r)) => Some((c.as_path(), r.as_path())),
         _ => None,
     };
-    let net_cfg = a.arch.config(a.width_divisor);
+    let net_cfg = a.arch.config(a.width_divisor as usize);
     if a.predictor == PredictorKind::Network {
         let predictor =
             PredictorChoice::<f32>::from_kind(a.predictor, a.sigma, a.seed, weights, &net_cfg)?;
@@ -224,15 +258,67 @@ fn run_pipeline(
     run_dataset::<f64>(ds, meshes, &opts)
 }
 
+/// The files the run reads (an output folder may not be or hold one).
+fn inputs(a: &EvalArgs) -> Vec<&std::path::Path> {
+    let mut v: Vec<&std::path::Path> = Vec::new();
+    for p in [
+        &a.pix3d,
+        &a.test_list,
+        &a.cars,
+        &a.cars_root,
+        &a.meshes,
+        &a.predictions,
+        &a.coarse,
+        &a.refiner,
+    ]
+    .into_iter()
+    .flatten()
+    {
+        v.push(p);
+    }
+    v.extend(a.merge.iter().map(|p| p.as_path()));
+    v
+}
+
+/// Checks of the arguments before anything is read or written.
+fn check_args(a: &EvalArgs) -> Result<Option<(usize, usize)>> {
+    if a.predictions.is_none() && a.merge.is_empty() {
+        run_config(a, DsKind::Pix3d)?;
+        if a.predictor == PredictorKind::Network && (a.coarse.is_none() || a.refiner.is_none()) {
+            return Err(Error::invalid(
+                "--predictor network",
+                "needs --coarse and --refiner weights",
+            ));
+        }
+    }
+    if let Some(p) = &a.predictions {
+        crate::io::fs::check_input_file("--predictions", p)?;
+    }
+    a.shard.as_deref().map(parse_shard).transpose()
+}
+
 /// Run `focalpose eval`.
 pub fn run(a: EvalArgs) -> Result<i32> {
+    let shard = check_args(&a)?;
+    let prepare = || OutDir::prepare("--out", &a.out, a.force, &inputs(&a));
     if !a.merge.is_empty() {
         let res = merge_shards(&a.merge)?;
         let len = res.images.len() + res.failures.len();
-        return finish(&a, &res, None, len);
+        return finish(&a, prepare()?, &res, None, len);
     }
-    let shard = a.shard.as_deref().map(parse_shard).transpose()?;
-    let (ds, loc, kind) = load_dataset(&a)?;
+    // Inputs are read and checked before the output folder is touched; the
+    // demo dataset is written inside it.
+    let (out, (ds, loc, kind)) = match demo_count(&a)? {
+        Some(n) => {
+            let out = prepare()?;
+            let d = load_demo(out.path(), n)?;
+            (out, d)
+        }
+        None => {
+            let d = load_dataset(&a)?;
+            (prepare()?, d)
+        }
+    };
     let meshes = MeshDb::for_samples(&ds.root, &ds.samples, &loc);
     let res = match &a.predictions {
         Some(p) => {
@@ -241,5 +327,5 @@ pub fn run(a: EvalArgs) -> Result<i32> {
         }
         None => run_pipeline(&a, &ds, &meshes, kind, shard)?,
     };
-    finish(&a, &res, shard, ds.samples.len())
+    finish(&a, out, &res, shard, ds.samples.len())
 }

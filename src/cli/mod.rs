@@ -67,6 +67,15 @@ pub fn main() -> i32 {
             return code;
         }
     };
+    if matches!(
+        cli.command,
+        Command::Eval(_) | Command::Synth(_) | Command::Demo(_)
+    ) {
+        if let Err(e) = crate::eval::outdir::install_signal_handlers() {
+            eprintln!("error: {e}");
+            return 2;
+        }
+    }
     let result = match cli.command {
         Command::Run(a) => run::run(a),
         Command::Demo(a) => demo::run(a),
@@ -80,7 +89,12 @@ pub fn main() -> i32 {
         Ok(code) => code,
         Err(e) => {
             eprintln!("error: {e}");
-            2
+            // Interrupted by SIGINT/SIGTERM: the shell's 128 + SIGINT.
+            if crate::eval::outdir::interrupted() {
+                130
+            } else {
+                2
+            }
         }
     }
 }

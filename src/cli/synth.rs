@@ -1,12 +1,15 @@
 //! `focalpose synth` (issue 6; SPEC 8 distributions, SPEC 6 format):
 //! render seeded synthetic scenes of the given meshes into a Pix3D-format
 //! dataset (images, masks, pix3d.json). Same seed, same bytes; `--shard
-//! K/N` draws and writes only scenes `i mod N == K`.
+//! K/N` draws and writes only scenes `i mod N == K`. `--out` is written as
+//! a fresh temporary folder renamed into place ([`crate::eval::outdir`]);
+//! SIGINT/SIGTERM remove it (exit 130) and a rerun starts clean.
 
 use std::path::PathBuf;
 
 use clap::Args;
 
+use crate::eval::outdir::OutDir;
 use crate::synth::writer::{sample_scenes, write_pix3d_indexed, SynthMesh};
 use crate::{Error, Result};
 
@@ -16,18 +19,22 @@ pub struct SynthArgs {
     /// Mesh as PATH:CLASS[:NAME] (repeatable; default: the demo chair).
     #[arg(long)]
     pub mesh: Vec<String>,
-    /// Number of scenes.
-    #[arg(long, default_value_t = 8)]
-    pub n: usize,
+    /// Number of scenes (at least 1, at most the `max_synth_scenes` limit).
+    #[arg(long, default_value_t = 8, value_parser = clap::value_parser!(u64).range(1..))]
+    pub n: u64,
     /// Seed.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
     /// Shard K/N (0-based).
     #[arg(long)]
     pub shard: Option<String>,
-    /// Output dataset root.
+    /// Output dataset root (missing or empty; with --force, an earlier
+    /// focalpose output to replace).
     #[arg(long)]
     pub out: PathBuf,
+    /// Replace an earlier focalpose output folder at --out.
+    #[arg(long)]
+    pub force: bool,
 }
 
 fn parse_mesh(s: &str, i: usize) -> Result<SynthMesh> {
@@ -43,8 +50,13 @@ fn parse_mesh(s: &str, i: usize) -> Result<SynthMesh> {
             ))
         }
     };
+    // CLASS and NAME become folders under --out.
+    crate::io::fs::check_name(&format!("--mesh {s} CLASS"), class)?;
+    crate::io::fs::check_name(&format!("--mesh {s} NAME"), &name)?;
+    let obj = PathBuf::from(path);
+    crate::io::fs::check_input_file("--mesh", &obj)?;
     Ok(SynthMesh {
-        obj: PathBuf::from(path),
+        obj,
         category: class.to_string(),
         name,
     })
@@ -65,20 +77,43 @@ pub fn run(a: SynthArgs) -> Result<i32> {
             .map(|(i, s)| parse_mesh(s, i))
             .collect::<Result<_>>()?
     };
-    if a.n == 0 {
-        return Err(Error::invalid("--n", "need at least one scene"));
+    for (i, m) in meshes.iter().enumerate() {
+        if let Some(prev) = meshes[..i]
+            .iter()
+            .find(|p| p.category == m.category && p.name == m.name)
+        {
+            return Err(Error::invalid(
+                "--mesh",
+                format!(
+                    "{} and {} both write model/{}/{}",
+                    prev.obj.display(),
+                    m.obj.display(),
+                    m.category,
+                    m.name
+                ),
+            ));
+        }
     }
+    let l = crate::base::limits::Limits::global();
+    crate::base::limits::Limits::check("synth --n", l.max_synth_scenes, a.n)?;
     let shard = a
         .shard
         .as_deref()
         .map(crate::eval::shard::parse_shard)
         .transpose()?;
-    let scenes = sample_scenes(&meshes, a.n, a.seed, shard)?;
+    let inputs: Vec<&std::path::Path> = meshes.iter().map(|m| m.obj.as_path()).collect();
+    let out = OutDir::prepare("--out", &a.out, a.force, &inputs)?;
+    let scenes = sample_scenes(&meshes, a.n as usize, a.seed, shard)?;
     if scenes.is_empty() {
         eprintln!("shard has no scenes");
         return Ok(0);
     }
-    let p = write_pix3d_indexed(&meshes, &scenes, &a.out)?;
-    println!("wrote {} scenes: {}", scenes.len(), p.display());
+    write_pix3d_indexed(&meshes, &scenes, out.path())?;
+    out.commit()?;
+    println!(
+        "wrote {} scenes: {}",
+        scenes.len(),
+        a.out.join("pix3d.json").display()
+    );
     Ok(0)
 }

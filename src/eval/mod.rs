@@ -25,12 +25,14 @@
 //! shard rule), [`progress`], [`scoring`] (per-image results, scoring a
 //! predictions file), [`predictor`] (predictor selection, the noisy
 //! predictor), [`run`] (the pipeline over a dataset), [`tables`],
-//! [`files`] (output files and merge), [`datasets`], [`metrics`], [`plots`].
+//! [`files`] (output files and merge), [`outdir`] (output folders written
+//! safely, signals), [`datasets`], [`metrics`], [`plots`].
 
 pub mod datasets;
 pub mod files;
 pub mod meshes;
 pub mod metrics;
+pub mod outdir;
 pub mod plots;
 pub mod predictions;
 pub mod predictor;

@@ -127,12 +127,24 @@ where
     RunOptions<T>: Sync,
 {
     check_nonempty(ds)?;
+    crate::base::limits::Limits::check(
+        "refiner iterations",
+        crate::base::limits::Limits::global().max_iterations,
+        opts.config.n_refiner as u64,
+    )?;
     let sel = shard_indices(ds.samples.len(), opts.shard)?;
     let bar = Progress::new("eval", sel.len(), opts.progress);
     let out: Vec<_> = sel
         .par_iter()
         .map(|&i| {
             let s = &ds.samples[i];
+            if crate::eval::outdir::interrupted() {
+                return Err(ImageFailure {
+                    index: i,
+                    id: s.id.clone(),
+                    reason: FailureReason::Recorded("interrupted".into()),
+                });
+            }
             let r = meshes
                 .get_renderer(&s.mesh_id)
                 .map_err(|error| FailureReason::Mesh {
@@ -151,5 +163,6 @@ where
             r
         })
         .collect();
+    crate::eval::outdir::check_interrupted("eval")?;
     Ok(split_results(&ds.name, out))
 }

@@ -226,6 +226,7 @@ pub fn score_predictions(
             r
         })
         .collect();
+    crate::eval::outdir::check_interrupted("eval")?;
     Ok(split_results(&ds.name, out))
 }
 

@@ -84,21 +84,34 @@ pub fn demo_scenes(n: usize) -> Vec<Scene> {
         .collect()
 }
 
+/// Copy one file named in `from` (an OBJ's `mtllib`, an MTL's `map_Kd`)
+/// from `src_dir` to `dest`: the name must stay inside both folders, the
+/// read is bounded, the write atomic.
+fn copy_named(from: &Path, name: &str, src_dir: &Path, dest: &Path) -> Result<Vec<u8>> {
+    crate::io::fs::check_relative_path(&format!("file named in {}", from.display()), name)?;
+    let bytes = crate::io::fs::read_file_bounded(&src_dir.join(name))?;
+    let out = dest.join(name);
+    if let Some(parent) = out.parent() {
+        std::fs::create_dir_all(parent).map_err(|e| Error::io(parent, e))?;
+    }
+    crate::io::fs::write_atomic(&out, &bytes)?;
+    Ok(bytes)
+}
+
 fn copy_mesh_files(m: &SynthMesh, dest: &Path) -> Result<()> {
     std::fs::create_dir_all(dest).map_err(|e| Error::io(dest, e))?;
     let src_dir = m.obj.parent().unwrap_or(Path::new("."));
-    let text = std::fs::read_to_string(&m.obj).map_err(|e| Error::io(&m.obj, e))?;
-    std::fs::write(dest.join("model.obj"), &text).map_err(|e| Error::io(dest, e))?;
+    let text = crate::io::fs::read_text(&m.obj)?;
+    crate::io::fs::write_atomic(&dest.join("model.obj"), text.as_bytes())?;
     // The MTL files it names, and the textures those name.
     for l in text.lines() {
         if let Some(mtl) = l.trim().strip_prefix("mtllib ") {
+            let mt = copy_named(&m.obj, mtl.trim(), src_dir, dest)?;
+            let mt = String::from_utf8_lossy(&mt).into_owned();
             let mp = src_dir.join(mtl.trim());
-            let mt = std::fs::read_to_string(&mp).map_err(|e| Error::io(&mp, e))?;
-            std::fs::write(dest.join(mtl.trim()), &mt).map_err(|e| Error::io(dest, e))?;
             for ml in mt.lines() {
                 if let Some(tex) = ml.trim().strip_prefix("map_Kd ") {
-                    let tp = src_dir.join(tex.trim());
-                    std::fs::copy(&tp, dest.join(tex.trim())).map_err(|e| Error::io(&tp, e))?;
+                    copy_named(&mp, tex.trim(), src_dir, dest)?;
                 }
             }
         }
@@ -129,6 +142,12 @@ pub fn write_pix3d_indexed(
     }
     let mut renderers = Vec::new();
     for m in meshes {
+        // Class and model name become folders under `out`.
+        crate::io::fs::check_name(
+            &format!("synth mesh {} class", m.obj.display()),
+            &m.category,
+        )?;
+        crate::io::fs::check_name(&format!("synth mesh {} name", m.obj.display()), &m.name)?;
         if !crate::eval::datasets::pix3d::CLASSES.contains(&m.category.as_str()) {
             return Err(Error::invalid(
                 format!("synth mesh {}", m.obj.display()),
@@ -148,6 +167,7 @@ pub fn write_pix3d_indexed(
         .par_iter()
         .map(|(i, s)| -> Result<Value> {
             let i = *i;
+            crate::eval::outdir::check_interrupted("synth")?;
             let m = meshes.get(s.mesh).ok_or_else(|| {
                 Error::invalid(format!("synth scene {i}"), format!("mesh index {}", s.mesh))
             })?;
