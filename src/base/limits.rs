@@ -39,7 +39,8 @@ pub struct Limits {
     /// Largest number of bytes the image decoder may allocate for one image
     /// (`image::Limits::max_alloc`). Default 1 GiB.
     pub max_decode_bytes: u64,
-    /// Largest triangle count of one mesh (after triangulation). Default 20 M.
+    /// Largest triangle count of one mesh (after triangulation). Default 5 M
+    /// (a mesh at the limit peaks near 1.5 GB with its BVH).
     pub max_triangles: u64,
     /// Largest element count of one tensor read from a checkpoint,
     /// safetensors file or dump (checked from the declared shape, before the
@@ -60,6 +61,24 @@ pub struct Limits {
     /// rendering parameter is built. Default 65536 (the pixel count is
     /// bounded separately by the renderer).
     pub max_render_side: u64,
+    /// Largest number of refiner iterations of one run (`--iterations`),
+    /// checked before the loop starts. Default 1000.
+    pub max_iterations: u64,
+    /// Largest number of samples of one dataset (Pix3D entries, cars
+    /// lines, `eval --demo N`), checked before the samples are built.
+    /// Default 1,000,000.
+    pub max_dataset_samples: u64,
+    /// Largest number of scenes of one `synth` run (`--n`) and of
+    /// `eval --demo N`, checked before any scene is drawn. Default 100,000.
+    pub max_synth_scenes: u64,
+    /// Largest network input (`--net-size H x W`), in pixels, checked
+    /// before any buffer is sized from it. Default 2^22 (4 Mpx, 2048 x
+    /// 2048).
+    pub max_net_pixels: u64,
+    /// Largest render of the CLI's `render --size H x W`, in pixels
+    /// (`H * W * supersample^2`), checked before any buffer is sized.
+    /// Default 2^24 (16 Mpx, 4096 x 4096).
+    pub max_render_pixels: u64,
 }
 
 impl Default for Limits {
@@ -70,13 +89,18 @@ impl Default for Limits {
             max_image_pixels: 1 << 26,
             max_texture_pixels: 64 << 20,
             max_decode_bytes: 1 << 30,
-            max_triangles: 20_000_000,
+            max_triangles: 5_000_000,
             max_tensor_elements: 1 << 28,
             max_zip_entry_bytes: 1 << 32,
             max_pickle_bytes: 1 << 28,
             max_pickle_depth: 64,
             max_pickle_values: 1 << 22,
             max_render_side: 65536,
+            max_iterations: 1000,
+            max_dataset_samples: 1_000_000,
+            max_synth_scenes: 100_000,
+            max_net_pixels: 1 << 22,
+            max_render_pixels: 1 << 24,
         }
     }
 }
@@ -85,7 +109,7 @@ static GLOBAL: OnceLock<Limits> = OnceLock::new();
 
 impl Limits {
     /// The names accepted in [`ENV_VAR`] (the field names).
-    pub const NAMES: [&'static str; 11] = [
+    pub const NAMES: [&'static str; 16] = [
         "max_file_bytes",
         "max_image_pixels",
         "max_texture_pixels",
@@ -97,6 +121,11 @@ impl Limits {
         "max_pickle_depth",
         "max_pickle_values",
         "max_render_side",
+        "max_iterations",
+        "max_dataset_samples",
+        "max_synth_scenes",
+        "max_net_pixels",
+        "max_render_pixels",
     ];
 
     fn slot(&mut self, name: &str) -> Option<&mut u64> {
@@ -112,6 +141,11 @@ impl Limits {
             "max_pickle_depth" => &mut self.max_pickle_depth,
             "max_pickle_values" => &mut self.max_pickle_values,
             "max_render_side" => &mut self.max_render_side,
+            "max_iterations" => &mut self.max_iterations,
+            "max_dataset_samples" => &mut self.max_dataset_samples,
+            "max_synth_scenes" => &mut self.max_synth_scenes,
+            "max_net_pixels" => &mut self.max_net_pixels,
+            "max_render_pixels" => &mut self.max_render_pixels,
             _ => return None,
         })
     }

@@ -24,8 +24,8 @@ pub struct ForwardArgs {
     #[arg(long, default_value = "resnet50")]
     pub arch: String,
     /// Divide the stem and stage widths by this (reduced-width checkpoints).
-    #[arg(long, default_value_t = 1)]
-    pub width_divisor: usize,
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=64))]
+    pub width_divisor: u32,
     /// Also write the layer1..layer4 activations.
     #[arg(long)]
     pub taps: bool,
@@ -40,6 +40,9 @@ pub struct ForwardArgs {
     /// `forward_ms min=.. median=..` to stderr (threads: RAYON_NUM_THREADS).
     #[arg(long, default_value_t = 0)]
     pub repeat: usize,
+    /// Replace an existing regular file at -o.
+    #[arg(long)]
+    pub force: bool,
 }
 
 fn config(args: &ForwardArgs) -> Result<ResNetConfig> {
@@ -54,7 +57,7 @@ fn config(args: &ForwardArgs) -> Result<ResNetConfig> {
             ))
         }
     };
-    Ok(base.scaled(args.width_divisor))
+    Ok(base.scaled(args.width_divisor as usize))
 }
 
 fn run_net<T: Real>(
@@ -96,6 +99,16 @@ fn run_net<T: Real>(
 /// Run the subcommand.
 pub fn run(args: &ForwardArgs) -> Result<()> {
     let cfg = config(args)?;
+    crate::io::fs::check_input_file("--weights", &args.weights)?;
+    crate::io::fs::check_input_file("--input", &args.input)?;
+    crate::io::fs::check_outputs(
+        &[("-o", args.output.as_path())],
+        &[
+            ("--weights", args.weights.as_path()),
+            ("--input", args.input.as_path()),
+        ],
+        args.force,
+    )?;
     let sd = StateDict::load(&args.weights)?;
     let tensors = read_safetensors(&args.input)?;
     let origin = args.input.display().to_string();

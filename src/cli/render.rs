@@ -98,6 +98,12 @@ pub fn params(a: &RenderArgs) -> Result<RenderParams> {
         [o[0], o[1]],
     );
     rp.supersample = a.supersample;
+    let ss = (a.supersample as u64).saturating_mul(a.supersample as u64);
+    crate::base::limits::Limits::check(
+        "--size H x W (x supersample^2) pixels",
+        crate::base::limits::Limits::global().max_render_pixels,
+        (h as u64).saturating_mul(w as u64).saturating_mul(ss),
+    )?;
     rp.validate()?;
     Ok(rp)
 }
@@ -188,11 +194,6 @@ fn execute(a: &RenderArgs) -> Result<RenderOutput> {
             ));
         }
     }
-    let outs: Vec<&PathBuf> = std::iter::once(&a.output)
-        .chain(a.depth.iter())
-        .chain(a.mask.iter())
-        .chain(a.ids.iter())
-        .collect();
     let names = ["-o", "--depth", "--mask", "--ids"];
     let named: Vec<(&str, &Path)> = names
         .iter()
@@ -204,7 +205,7 @@ fn execute(a: &RenderArgs) -> Result<RenderOutput> {
         ])
         .filter_map(|(n, p)| p.map(|p| (*n, p.as_path())))
         .collect();
-    let _ = outs;
+    crate::io::fs::check_input_file("--mesh", &a.mesh)?;
     check_outputs(&named, &[("--mesh", a.mesh.as_path())], a.force)?;
     let opts = LoadOptions {
         texture_fallback_to_kd: a.texture_fallback,

@@ -240,6 +240,75 @@ pub fn check_outputs(
     Ok(())
 }
 
+/// Check a name from a command line or a file that becomes one path
+/// component (a class, a model or mesh id): not empty, no `/` or `\\`, not
+/// `.` or `..`, no NUL. `what` names it in the error.
+pub fn check_name(what: &str, name: &str) -> Result<()> {
+    let bad = |why: &str| Error::invalid(what, format!("{name:?}: {why}"));
+    if name.is_empty() {
+        return Err(bad("empty name"));
+    }
+    if name.contains(['/', '\\', '\0']) {
+        return Err(bad("a name may not hold a path separator"));
+    }
+    if name == "." || name == ".." {
+        return Err(bad("a name may not be '.' or '..'"));
+    }
+    Ok(())
+}
+
+/// Check a relative path from a file (a dataset's image, mask or model
+/// path, resolved under the dataset root): not empty, not absolute, no `..`
+/// component, no NUL, so it stays under the root.
+pub fn check_relative_path(what: &str, path: &str) -> Result<()> {
+    let bad = |why: &str| Error::invalid(what, format!("{path:?}: {why}"));
+    if path.is_empty() {
+        return Err(bad("empty path"));
+    }
+    if path.contains('\0') {
+        return Err(bad("NUL in a path"));
+    }
+    let p = Path::new(path);
+    if p.is_absolute() || path.starts_with(['/', '\\']) {
+        return Err(bad(
+            "an absolute path (must be relative to the dataset root)",
+        ));
+    }
+    if p.components().any(|c| {
+        !matches!(
+            c,
+            std::path::Component::Normal(_) | std::path::Component::CurDir
+        )
+    }) || path.split(['/', '\\']).any(|c| c == "..")
+    {
+        return Err(bad(
+            "'..' or a root component: the path would leave the dataset root",
+        ));
+    }
+    Ok(())
+}
+
+/// Refuse an input path that is not a regular file (after following
+/// symlinks), naming `flag`: a directory, a FIFO or a device such as
+/// `/dev/zero` is reported as what it is, a missing file as missing.
+pub fn check_input_file(flag: &str, path: &Path) -> Result<()> {
+    match std::fs::metadata(path) {
+        Ok(m) if m.file_type().is_file() => Ok(()),
+        Ok(m) => Err(Error::invalid(
+            flag,
+            format!(
+                "{} is {}, not a regular file",
+                path.display(),
+                kind_name(&m.file_type())
+            ),
+        )),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Err(Error::Missing {
+            what: format!("{flag} file {}", path.display()),
+        }),
+        Err(e) => Err(Error::io(path, e)),
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -273,6 +342,23 @@ mod tests {
         let e = write_atomic(&link, b"evil").unwrap_err();
         assert!(e.to_string().contains("symbolic link"), "{e}");
         assert_eq!(std::fs::read(&victim).unwrap(), b"keep");
+    }
+
+    #[test]
+    fn names_and_relative_paths() {
+        for ok in ["chair", "IKEA_MALM_2", "a.b", "x-y"] {
+            check_name("n", ok).unwrap();
+        }
+        for bad in ["", ".", "..", "a/b", "../x", "a\\b", "/abs"] {
+            let e = check_name("--mesh NAME", bad).unwrap_err().to_string();
+            assert!(e.contains("--mesh NAME"), "{e}");
+        }
+        for ok in ["img/bed/0001.png", "model/chair/x/model.obj", "./a.png"] {
+            check_relative_path("p", ok).unwrap();
+        }
+        for bad in ["", "/etc/passwd", "../x", "img/../../x", "a\\..\\b"] {
+            assert!(check_relative_path("p", bad).is_err(), "{bad}");
+        }
     }
 
     #[cfg(unix)]

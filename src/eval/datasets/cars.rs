@@ -83,12 +83,22 @@ pub fn parse(root: &Path, text: &str, file: &str, name: &str) -> Result<Dataset>
             if line.trim().is_empty() {
                 continue;
             }
+            crate::base::limits::Limits::check(
+                format!("entries of {file}"),
+                crate::base::limits::Limits::global().max_dataset_samples,
+                out.len() as u64 + 1,
+            )?;
             let v: Value = serde_json::from_str(line)
                 .map_err(|e| Error::format(&file, format!("line {}: {e}", ln + 1)))?;
             out.push((out.len(), v));
         }
         out
     };
+    crate::base::limits::Limits::check(
+        format!("entries of {file}"),
+        crate::base::limits::Limits::global().max_dataset_samples,
+        entries.len() as u64,
+    )?;
     let mut samples = Vec::with_capacity(entries.len());
     for (i, e) in &entries {
         if !e.is_object() {
@@ -117,6 +127,10 @@ pub fn parse(root: &Path, text: &str, file: &str, name: &str) -> Result<Dataset>
 fn sample(ctx: &Ctx, e: &Value, root: &Path) -> Result<Sample> {
     let img = ctx.str(e, "img")?;
     let model = ctx.str(e, "model_id")?;
+    // The image resolves under the root, the model id names one file of
+    // the mesh folder.
+    crate::io::fs::check_relative_path(&ctx.at("img"), img)?;
+    crate::io::fs::check_name(&ctx.at("model_id"), model)?;
     let az = ctx.num(e, "azimuth")?;
     let el = ctx.num(e, "elevation")?;
     let th = ctx.num(e, "theta")?;

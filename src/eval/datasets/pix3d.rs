@@ -128,6 +128,11 @@ pub fn parse(
     let entries = v
         .as_array()
         .ok_or_else(|| Error::format(&file, "expected a JSON array of entries"))?;
+    crate::base::limits::Limits::check(
+        format!("entries of {file}"),
+        crate::base::limits::Limits::global().max_dataset_samples,
+        entries.len() as u64,
+    )?;
 
     let test_ids: Option<HashSet<String>> = match test_list {
         Some((t, _)) => {
@@ -209,6 +214,10 @@ fn sample(ctx: &Ctx, e: &Value, root: &Path, class: &str) -> Result<Sample> {
     let img = ctx.str(e, "img")?;
     let mask = ctx.str(e, "mask")?;
     let mut model = ctx.str(e, "model")?.to_string();
+    // Paths resolved under the root stay under it.
+    for (key, p) in [("img", img), ("mask", mask), ("model", model.as_str())] {
+        crate::io::fs::check_relative_path(&ctx.at(key), p)?;
+    }
     if class == "chair" {
         if let Some(m) = CHAIR_MULTI_MODELS.iter().find(|m| model.contains(*m)) {
             model = format!("model/chair/{m}/model.obj");
