@@ -63,12 +63,13 @@ fn config(args: &ForwardArgs) -> Result<ResNetConfig> {
 fn run_net<T: Real>(
     cfg: &ResNetConfig,
     sd: &StateDict,
+    weights: &std::path::Path,
     x: &Tensor<T>,
     taps: bool,
     repeat: usize,
     wrap: fn(Tensor<T>) -> AnyTensor,
 ) -> Result<Vec<(String, AnyTensor)>> {
-    let net = FocalPoseNet::<T>::from_state_dict(cfg, sd)?;
+    let net = FocalPoseNet::<T>::from_state_dict(cfg, sd).map_err(|e| sd.explain(weights, e))?;
     let out = net.forward(x, taps)?;
     if repeat > 0 {
         let mut ms: Vec<f64> = (0..repeat)
@@ -138,18 +139,33 @@ pub fn run(args: &ForwardArgs) -> Result<()> {
         }
     }
     let out = match input {
-        AnyTensor::F32(x) if !args.f64 => {
-            run_net(&cfg, &sd, &x, args.taps, args.repeat, AnyTensor::F32)?
-        }
+        AnyTensor::F32(x) if !args.f64 => run_net(
+            &cfg,
+            &sd,
+            &args.weights,
+            &x,
+            args.taps,
+            args.repeat,
+            AnyTensor::F32,
+        )?,
         AnyTensor::F32(x) => run_net(
             &cfg,
             &sd,
+            &args.weights,
             &x.cast::<f64>(),
             args.taps,
             args.repeat,
             AnyTensor::F64,
         )?,
-        AnyTensor::F64(x) => run_net(&cfg, &sd, &x, args.taps, args.repeat, AnyTensor::F64)?,
+        AnyTensor::F64(x) => run_net(
+            &cfg,
+            &sd,
+            &args.weights,
+            &x,
+            args.taps,
+            args.repeat,
+            AnyTensor::F64,
+        )?,
         AnyTensor::I64(_) => {
             return Err(Error::format(origin, "input tensor must be F32 or F64"));
         }

@@ -103,7 +103,8 @@ pub enum PredictorChoice<T> {
 /// checkpoint) for layout `cfg`.
 pub fn load_network<T: Real>(cfg: &ResNetConfig, path: &Path) -> Result<Arc<FocalPoseNet<T>>> {
     let sd = StateDict::load(path)?;
-    Ok(Arc::new(FocalPoseNet::from_state_dict(cfg, &sd)?))
+    let net = FocalPoseNet::from_state_dict(cfg, &sd).map_err(|e| sd.explain(path, e))?;
+    Ok(Arc::new(net))
 }
 
 impl<T: Real> PredictorChoice<T> {

@@ -211,7 +211,67 @@ impl StateDict {
             let tensors = super::pth::read_torch_zip_limited(bytes, origin, limits)?;
             Self::from_any(tensors, origin)
         } else {
-            Self::from_any(parse_safetensors_limited(bytes, origin, limits)?, origin)
+            let parsed = parse_safetensors_limited(bytes, origin, limits).map_err(|e| {
+                let torchy = [".pth", ".tar", ".pt", ".ckpt"]
+                    .iter()
+                    .any(|x| origin.ends_with(x));
+                let hint = if torchy {
+                    "not a zip, so not a torch.save checkpoint of torch >= 1.6 \
+                     (is this a safetensors file, or a legacy torch.save? re-save it with \
+                     torch.save(sd, path) or safetensors.torch.save_file)"
+                } else {
+                    "not a zip (read as safetensors): is this a checkpoint .pth.tar or a safetensors file?"
+                };
+                Error::format(origin, format!("{e}; {hint}"))
+            })?;
+            Self::from_any(parsed, origin)
+        }
+    }
+
+    /// The layout the tensors imply, in words (`--arch` and
+    /// `--width-divisor`): the stem width gives the divisor (64 / width),
+    /// a `conv3` in the blocks a bottleneck (resnet50), the block count of
+    /// `layer3` resnet18 (2) or resnet34 (6). `None` when the stem tensor
+    /// is absent (not the FocalPose layout).
+    pub fn layout_hint(&self) -> Option<String> {
+        let stem = self.get("backbone.backbone.0.weight")?;
+        let width = *stem.shape().first()?;
+        let bottleneck = self.get("backbone.backbone.4.0.conv3.weight").is_some();
+        let layer3 = (0..64)
+            .take_while(|b| {
+                self.get(&format!("backbone.backbone.6.{b}.conv1.weight"))
+                    .is_some()
+            })
+            .count();
+        let arch = match (bottleneck, layer3) {
+            (true, _) => "resnet50",
+            (false, 2) => "resnet18",
+            (false, _) => "resnet34",
+        };
+        let div = if width > 0 && 64 % width == 0 {
+            format!("--width-divisor {}", 64 / width)
+        } else {
+            format!("a stem width of {width} (no integer --width-divisor)")
+        };
+        Some(format!(
+            "the checkpoint's shapes imply --arch {arch} with {div} (stem width {width}, {layer3} blocks in layer3)"
+        ))
+    }
+
+    /// `e` (an error building a network from this state dict, read from
+    /// `path`) with the file named and the implied layout as a hint.
+    pub fn explain(&self, path: &Path, e: Error) -> Error {
+        let hint = self.layout_hint().unwrap_or_else(|| {
+            "no tensor backbone.backbone.0.weight: not the FocalPose layout \
+             (keys backbone.backbone.N..., pose_fc, focal_length_fc)"
+                .to_string()
+        });
+        match e {
+            Error::Shape { .. } | Error::Missing { .. } => Error::invalid(
+                format!("weights {}", path.display()),
+                format!("{e}; {hint}"),
+            ),
+            other => other,
         }
     }
 

@@ -26,6 +26,7 @@ mod resnet_checkpoint;
 mod resnet_cli;
 mod resnet_determinism;
 mod resnet_golden;
+mod security;
 mod synth_cli;
 mod torch_reference_e2e;
 mod torch_reference_perturbed;
