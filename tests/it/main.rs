@@ -15,6 +15,7 @@ mod eval_golden;
 mod foundation_golden;
 mod foundation_props;
 mod fuzz_corpus_replay;
+mod peak_rss;
 mod pipeline_loop;
 mod preprocess_release;
 mod render_bvh;

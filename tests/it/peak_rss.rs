@@ -1,0 +1,158 @@
+//! Peak resident memory of runs at the limits (issue 13: any input inside
+//! the limits peaks under 2 GB), measured in a child process with
+//! `wait4(2)`'s `ru_maxrss`. The measured values are in docs/limits.md.
+
+use std::path::Path;
+use std::process::Command;
+
+use crate::support::{root, EXE};
+
+/// The budget for any input inside the default limits.
+const BUDGET_KB: i64 = 2 * 1024 * 1024;
+
+/// Run the CLI with `args`; its exit status and peak RSS in KiB.
+#[cfg(target_os = "linux")]
+fn peak_rss_kb(args: &[&str]) -> (i32, i64) {
+    let child = Command::new(EXE)
+        .args(args)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let pid = child.id() as libc::pid_t;
+    let mut status = 0;
+    // SAFETY: a zeroed rusage is a valid value; wait4 writes it.
+    let mut ru: libc::rusage = unsafe { std::mem::zeroed() };
+    // SAFETY: `pid` is our child, not yet reaped (`child` is never waited).
+    let r = unsafe { libc::wait4(pid, &mut status, 0, &mut ru) };
+    assert_eq!(r, pid, "wait4");
+    std::mem::forget(child);
+    let code = if libc::WIFEXITED(status) {
+        libc::WEXITSTATUS(status)
+    } else {
+        -1
+    };
+    (code, ru.ru_maxrss)
+}
+
+fn tmp(name: &str) -> std::path::PathBuf {
+    let d = std::env::temp_dir().join(format!("focalpose_rss_{name}_{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+fn s(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
+
+/// `max_render_pixels`: a 4096 x 4096 render (the limit, 2^24 pixels).
+#[cfg(target_os = "linux")]
+#[test]
+fn render_at_max_render_pixels() {
+    let d = tmp("render");
+    std::fs::create_dir_all(&d).unwrap();
+    let chair = root().join("golden/meshes/toy_chair/chair.obj");
+    let out = d.join("r.png");
+    let (code, kb) = peak_rss_kb(&[
+        "render",
+        "--mesh",
+        s(&chair),
+        "--K",
+        "3000,3000,2048,2048",
+        "--pose",
+        "1,0,0,0,-1,0,0,0,-1,0,0,2",
+        "--size",
+        "4096x4096",
+        "-o",
+        s(&out),
+    ]);
+    assert_eq!(code, 0);
+    eprintln!("peak RSS render 4096x4096: {kb} KiB");
+    assert!(kb < BUDGET_KB, "{kb} KiB");
+    // Real work happened: the output is a 4096 x 4096 picture.
+    let pic = focalpose::picture::Picture::load(&out).unwrap();
+    assert_eq!((pic.height, pic.width), (4096, 4096));
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+/// `max_net_pixels`: an eval at a 2048 x 2048 network input (the limit,
+/// 2^22 pixels), oracle predictor, one refiner iteration.
+#[cfg(target_os = "linux")]
+#[test]
+fn eval_at_max_net_pixels() {
+    let out = tmp("eval");
+    let (code, kb) = peak_rss_kb(&[
+        "eval",
+        "--quiet",
+        "--demo",
+        "1",
+        "--iterations",
+        "1",
+        "--net-size",
+        "2048x2048",
+        "--out",
+        s(&out),
+    ]);
+    assert_eq!(code, 0);
+    eprintln!("peak RSS eval --net-size 2048x2048: {kb} KiB");
+    assert!(kb < BUDGET_KB, "{kb} KiB");
+    assert!(out.join("table.md").exists());
+    let _ = std::fs::remove_dir_all(&out);
+}
+
+/// `max_triangles`: a render of a mesh of 4,992,800 triangles (the limit
+/// is 5 M). Slow (a 180 MB OBJ): `cargo test --release -- --ignored`.
+#[cfg(target_os = "linux")]
+#[test]
+#[ignore]
+fn mesh_at_max_triangles() {
+    use std::io::Write;
+    let d = tmp("mesh");
+    std::fs::create_dir_all(&d).unwrap();
+    let obj = d.join("big.obj");
+    let n = 1581usize;
+    let mut f = std::io::BufWriter::new(std::fs::File::create(&obj).unwrap());
+    for i in 0..n {
+        for j in 0..n {
+            let (x, y) = (
+                j as f64 / (n - 1) as f64 - 0.5,
+                i as f64 / (n - 1) as f64 - 0.5,
+            );
+            writeln!(f, "v {x:.6} {y:.6} 0").unwrap();
+        }
+    }
+    for i in 0..n - 1 {
+        for j in 0..n - 1 {
+            let a = i * n + j + 1;
+            writeln!(
+                f,
+                "f {a} {} {}\nf {a} {} {}",
+                a + 1,
+                a + n + 1,
+                a + n + 1,
+                a + n
+            )
+            .unwrap();
+        }
+    }
+    f.flush().unwrap();
+    drop(f);
+    let out = d.join("r.png");
+    let (code, kb) = peak_rss_kb(&[
+        "render",
+        "--mesh",
+        s(&obj),
+        "--K",
+        "300,300,160,120",
+        "--pose",
+        "1,0,0,0,-1,0,0,0,-1,0,0,2",
+        "--size",
+        "240x320",
+        "-o",
+        s(&out),
+    ]);
+    assert_eq!(code, 0);
+    eprintln!("peak RSS render of a 4,992,800-triangle mesh: {kb} KiB");
+    assert!(kb < BUDGET_KB, "{kb} KiB");
+    let _ = std::fs::remove_dir_all(&d);
+}
