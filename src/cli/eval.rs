@@ -178,10 +178,8 @@ fn finish(
     len: usize,
 ) -> Result<i32> {
     let t = write_outputs(out.path(), res, shard, len)?;
-    if let Some(t) = &t {
-        if a.plots {
-            crate::eval::plots::write_all(res, &out.path().join("plots"))?;
-        }
+    if t.is_some() && a.plots {
+        crate::eval::plots::write_all(res, &out.path().join("plots"))?;
     }
     out.commit()?;
     if let Some(t) = &t {

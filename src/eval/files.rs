@@ -178,6 +178,9 @@ fn read_csv_rows(path: &Path, header: &str, ncol: usize) -> Result<Vec<(usize, V
     Ok(out)
 }
 
+/// Named files in memory: `(file name, bytes)`.
+pub type NamedFiles = Vec<(String, Vec<u8>)>;
+
 /// An evaluation's outputs, encoded: `errors.csv`, `failures.csv`,
 /// `iterations.csv` (when there are per-iteration errors), `meta.json`
 /// (dataset, shard, dataset size) and, when something was scored,
@@ -186,8 +189,8 @@ pub fn output_files(
     res: &EvalResults,
     shard: Option<(usize, usize)>,
     dataset_len: usize,
-) -> Result<(Vec<(String, Vec<u8>)>, Option<Table>)> {
-    let mut files: Vec<(String, Vec<u8>)> = vec![
+) -> Result<(NamedFiles, Option<Table>)> {
+    let mut files: NamedFiles = vec![
         ("errors.csv".into(), errors_csv(res).into_bytes()),
         ("failures.csv".into(), failures_csv(res).into_bytes()),
     ];

@@ -44,11 +44,15 @@ pub const NETWORK_REFINER_ITERATIONS: usize = 2;
 
 /// The demo's fixed inputs.
 pub struct DemoCase {
+    /// Run configuration (release profile, Pix3D).
     pub config: Config,
+    /// Renderer of the demo mesh.
     pub renderer: Arc<Renderer>,
     /// The observed picture (640 x 640).
     pub picture: Picture,
+    /// Ground-truth pose.
     pub gt_pose: Pose<f64>,
+    /// Ground-truth intrinsics.
     pub gt_k: Intrinsics<f64>,
     /// Detection box: the inclusive min/max of the ground-truth mask.
     pub bbox: BBox<f64>,

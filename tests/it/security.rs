@@ -122,7 +122,7 @@ fn d1_compare_fails_on_empty_disjoint_or_incomplete_dumps() {
     let _ = std::fs::remove_dir_all(&d);
 }
 
-fn render_args<'a>(out: &'a str) -> Vec<&'a str> {
+fn render_args(out: &str) -> Vec<&str> {
     vec![
         "render",
         "--mesh",
@@ -511,7 +511,7 @@ fn d8_sigterm_and_sigint_remove_temporaries_and_rerun_starts_clean() {
             "synth" => c.args(["synth", "--n", "400"]),
             _ => c.args(["eval", "--quiet", "--demo", "400"]),
         };
-        let mut child = c
+        let child = c
             .arg("--out")
             .arg(&out)
             .stdout(Stdio::null())

@@ -70,7 +70,7 @@ pub fn parse(root: &Path, text: &str, file: &str, name: &str) -> Result<Dataset>
     let file = file.to_string();
     let entries: Vec<(usize, Value)> = if text.trim_start().starts_with('[') {
         let v: Value =
-            serde_json::from_str(&text).map_err(|e| Error::format(&file, e.to_string()))?;
+            serde_json::from_str(text).map_err(|e| Error::format(&file, e.to_string()))?;
         v.as_array()
             .ok_or_else(|| Error::format(&file, "expected a JSON array of entries"))?
             .iter()

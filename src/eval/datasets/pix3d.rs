@@ -124,7 +124,7 @@ pub fn parse(
 ) -> Result<Dataset> {
     let classes = resolve_classes(classes)?;
     let file = file.to_string();
-    let v: Value = serde_json::from_str(&text).map_err(|e| Error::format(&file, e.to_string()))?;
+    let v: Value = serde_json::from_str(text).map_err(|e| Error::format(&file, e.to_string()))?;
     let entries = v
         .as_array()
         .ok_or_else(|| Error::format(&file, "expected a JSON array of entries"))?;
@@ -134,18 +134,13 @@ pub fn parse(
         entries.len() as u64,
     )?;
 
-    let test_ids: Option<HashSet<String>> = match test_list {
-        Some((t, _)) => {
-            // The release strips only '\n'; a '\r' of a CRLF file is
-            // dropped too here.
-            Some(
-                t.split('\n')
-                    .map(|l| format!("img{}", l.strip_suffix('\r').unwrap_or(l)))
-                    .collect(),
-            )
-        }
-        None => None,
-    };
+    // The release strips only '\n'; a '\r' of a CRLF file is dropped too
+    // here.
+    let test_ids: Option<HashSet<String>> = test_list.map(|(t, _)| {
+        t.split('\n')
+            .map(|l| format!("img{}", l.strip_suffix('\r').unwrap_or(l)))
+            .collect()
+    });
 
     let mut samples = Vec::new();
     for class in &classes {
