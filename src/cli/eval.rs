@@ -194,7 +194,12 @@ fn finish(
 /// The configuration of a pipeline run from the arguments.
 fn run_config(a: &EvalArgs, kind: DsKind) -> Result<Config> {
     let mut config = match a.profile {
-        ProfileArg::Release => Config::release(kind),
+        // Evaluation takes each mesh's own vertex list (the released
+        // MeshDataBase points are not wired into eval yet).
+        ProfileArg::Release => Config {
+            mesh_points: crate::base::config::MeshPointsSource::MeshVertices,
+            ..Config::release(kind)
+        },
         ProfileArg::Paper => Config::paper(kind),
     };
     if let Some(n) = a.iterations {

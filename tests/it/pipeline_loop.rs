@@ -64,6 +64,7 @@ fn demo_network_dump_matches_committed_golden() {
 fn oracle_converges(profile: Profile) {
     let mut c = case();
     c.config = Config::new(profile, DatasetKind::Pix3d);
+    c.config.mesh_points = focalpose::config::MeshPointsSource::MeshVertices;
     c.config.n_refiner = 2;
     let r64 = oracle_run::<f64>(&c, DumpLevel::Geometry).unwrap();
     let r32 = oracle_run::<f32>(&c, DumpLevel::Geometry).unwrap();
@@ -215,7 +216,16 @@ fn dump_records_profile_config_and_version() {
     assert_eq!(d.meta["crate_version"], env!("CARGO_PKG_VERSION"));
     assert_eq!(d.meta["config"]["net_h"], 240);
     let names: Vec<&str> = d.tensors().iter().map(|t| t.name.as_str()).collect();
-    assert_eq!(&names[..3], &["init/TCO", "init/K", "iter01/TCO_in"]);
+    assert_eq!(
+        &names[..5],
+        &[
+            "points/init",
+            "points/crop",
+            "init/TCO",
+            "init/K",
+            "iter01/TCO_in"
+        ]
+    );
     assert_eq!(names.last(), Some(&"final/K"));
     assert_eq!(names.iter().filter(|n| n.ends_with("/TCO_out")).count(), 16);
 }
