@@ -7,6 +7,7 @@ use std::path::PathBuf;
 
 use crate::dump::compare::{compare_with, Stage, Tolerance, Tolerances};
 use crate::dump::Dump;
+use crate::eval::outdir::OutDir;
 use crate::{Error, Result};
 
 /// Compare two stage dumps tensor by tensor, in pipeline order.
@@ -30,9 +31,13 @@ pub struct CompareArgs {
     /// matches any run of characters, e.g. `iter*/net/*`). Repeatable.
     #[arg(long = "allow-missing", value_name = "PATTERN")]
     pub allow_missing: Vec<String>,
-    /// Also write an HTML report (index.html + img/*.png) into this folder.
+    /// Also write an HTML report (index.html + img/*.png) into this folder
+    /// (missing or empty; written as a temporary folder renamed into place).
     #[arg(long, value_name = "DIR")]
     pub report: Option<PathBuf>,
+    /// Replace an earlier report folder at --report.
+    #[arg(long, requires = "report")]
+    pub force: bool,
 }
 
 /// Apply one `--tol STAGE=ATOL,RTOL[,FRAC]` override to `tols` (FRAC, a
@@ -86,16 +91,28 @@ pub fn run(args: CompareArgs) -> Result<i32> {
             return Err(Error::invalid("--allow-missing", "empty pattern"));
         }
     }
+    // The report folder is checked before the dumps are read.
+    let out = match &args.report {
+        Some(dir) => Some(OutDir::prepare(
+            "--report",
+            dir,
+            args.force,
+            &[args.a.as_path(), args.b.as_path()],
+        )?),
+        None => None,
+    };
     let a = Dump::read(&args.a)?;
     let b = Dump::read(&args.b)?;
     let report = compare_with(&a, &b, &tols, &args.allow_missing);
-    if let Some(dir) = &args.report {
+    if let Some(out) = out {
         let labels = crate::dump::report::ReportLabels {
             a: args.a.display().to_string(),
             b: args.b.display().to_string(),
         };
-        let files = crate::dump::report::write_report(dir, &a, &b, &report, &labels)?;
-        eprintln!("report: {}", files.index.display());
+        crate::dump::report::write_report(out.path(), &a, &b, &report, &labels)?;
+        let index = out.dest().join("index.html");
+        out.commit()?;
+        eprintln!("report: {}", index.display());
     }
     if args.json {
         let s = serde_json::to_string_pretty(&report)

@@ -432,6 +432,46 @@ fn d7_no_silent_overwrite_and_no_stale_files() {
         &["manifest"],
     );
     assert_eq!(files(&foreign), vec!["a".to_string()]);
+    // compare --report: a non-empty folder that is no earlier report is
+    // refused; a report replaces an earlier one with --force.
+    let dump = d.join("dump.safetensors");
+    write_dump(&dump, &["init/TCO"]);
+    let rep = d.join("rep");
+    expect(
+        &fp(&["compare", s(&dump), s(&dump), "--report", s(&rep)]),
+        0,
+        &[],
+    );
+    assert!(rep.join("index.html").exists());
+    expect(
+        &fp(&["compare", s(&dump), s(&dump), "--report", s(&rep)]),
+        2,
+        &["--force"],
+    );
+    expect(
+        &fp(&[
+            "compare",
+            s(&dump),
+            s(&dump),
+            "--report",
+            s(&rep),
+            "--force",
+        ]),
+        0,
+        &[],
+    );
+    expect(
+        &fp(&[
+            "compare",
+            s(&dump),
+            s(&dump),
+            "--report",
+            s(&foreign),
+            "--force",
+        ]),
+        2,
+        &["manifest"],
+    );
     // eval: the output folder may not be its dataset.
     expect(
         &fp(&[
