@@ -337,6 +337,26 @@ fn d6_traversal_names_are_refused() {
     let _ = std::fs::remove_dir_all(&d);
 }
 
+// 6 (fuzz seeds). The traversal seeds of the dataset corpus are refused,
+// naming the key.
+#[test]
+fn d6_traversal_seeds_are_refused_by_the_readers() {
+    let dir = root().join("fuzz/corpus/dataset");
+    let pix = std::fs::read_to_string(dir.join("seed_pix3d_traversal")).unwrap();
+    let e = focalpose::eval::datasets::pix3d::parse(Path::new("r"), &pix, "p.json", &[], None)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("key 'img'") && e.contains("dataset root"), "{e}");
+    let cars = std::fs::read_to_string(dir.join("seed_cars_traversal")).unwrap();
+    let e = focalpose::eval::datasets::cars::parse(Path::new("r"), &cars, "c.jsonl", "cars")
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("key 'model_id'") && e.contains("separator"),
+        "{e}"
+    );
+}
+
 // 7. No silent overwrite: inputs, outputs given twice, stale folders.
 #[test]
 fn d7_no_silent_overwrite_and_no_stale_files() {
