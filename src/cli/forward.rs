@@ -24,8 +24,8 @@ pub struct ForwardArgs {
     #[arg(long, default_value = "resnet50")]
     pub arch: String,
     /// Divide the stem and stage widths by this (reduced-width checkpoints).
-    #[arg(long, default_value_t = 1)]
-    pub width_divisor: usize,
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=64))]
+    pub width_divisor: u32,
     /// Also write the layer1..layer4 activations.
     #[arg(long)]
     pub taps: bool,
@@ -40,6 +40,9 @@ pub struct ForwardArgs {
     /// `forward_ms min=.. median=..` to stderr (threads: RAYON_NUM_THREADS).
     #[arg(long, default_value_t = 0)]
     pub repeat: usize,
+    /// Replace an existing regular file at -o.
+    #[arg(long)]
+    pub force: bool,
 }
 
 fn config(args: &ForwardArgs) -> Result<ResNetConfig> {
@@ -54,18 +57,19 @@ fn config(args: &ForwardArgs) -> Result<ResNetConfig> {
             ))
         }
     };
-    Ok(base.scaled(args.width_divisor))
+    Ok(base.scaled(args.width_divisor as usize))
 }
 
 fn run_net<T: Real>(
     cfg: &ResNetConfig,
     sd: &StateDict,
+    weights: &std::path::Path,
     x: &Tensor<T>,
     taps: bool,
     repeat: usize,
     wrap: fn(Tensor<T>) -> AnyTensor,
 ) -> Result<Vec<(String, AnyTensor)>> {
-    let net = FocalPoseNet::<T>::from_state_dict(cfg, sd)?;
+    let net = FocalPoseNet::<T>::from_state_dict(cfg, sd).map_err(|e| sd.explain(weights, e))?;
     let out = net.forward(x, taps)?;
     if repeat > 0 {
         let mut ms: Vec<f64> = (0..repeat)
@@ -96,6 +100,16 @@ fn run_net<T: Real>(
 /// Run the subcommand.
 pub fn run(args: &ForwardArgs) -> Result<()> {
     let cfg = config(args)?;
+    crate::io::fs::check_input_file("--weights", &args.weights)?;
+    crate::io::fs::check_input_file("--input", &args.input)?;
+    crate::io::fs::check_outputs(
+        &[("-o", args.output.as_path())],
+        &[
+            ("--weights", args.weights.as_path()),
+            ("--input", args.input.as_path()),
+        ],
+        args.force,
+    )?;
     let sd = StateDict::load(&args.weights)?;
     let tensors = read_safetensors(&args.input)?;
     let origin = args.input.display().to_string();
@@ -125,18 +139,33 @@ pub fn run(args: &ForwardArgs) -> Result<()> {
         }
     }
     let out = match input {
-        AnyTensor::F32(x) if !args.f64 => {
-            run_net(&cfg, &sd, &x, args.taps, args.repeat, AnyTensor::F32)?
-        }
+        AnyTensor::F32(x) if !args.f64 => run_net(
+            &cfg,
+            &sd,
+            &args.weights,
+            &x,
+            args.taps,
+            args.repeat,
+            AnyTensor::F32,
+        )?,
         AnyTensor::F32(x) => run_net(
             &cfg,
             &sd,
+            &args.weights,
             &x.cast::<f64>(),
             args.taps,
             args.repeat,
             AnyTensor::F64,
         )?,
-        AnyTensor::F64(x) => run_net(&cfg, &sd, &x, args.taps, args.repeat, AnyTensor::F64)?,
+        AnyTensor::F64(x) => run_net(
+            &cfg,
+            &sd,
+            &args.weights,
+            &x,
+            args.taps,
+            args.repeat,
+            AnyTensor::F64,
+        )?,
         AnyTensor::I64(_) => {
             return Err(Error::format(origin, "input tensor must be F32 or F64"));
         }

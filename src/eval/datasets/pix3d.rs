@@ -124,23 +124,23 @@ pub fn parse(
 ) -> Result<Dataset> {
     let classes = resolve_classes(classes)?;
     let file = file.to_string();
-    let v: Value = serde_json::from_str(&text).map_err(|e| Error::format(&file, e.to_string()))?;
+    let v: Value = serde_json::from_str(text).map_err(|e| Error::format(&file, e.to_string()))?;
     let entries = v
         .as_array()
         .ok_or_else(|| Error::format(&file, "expected a JSON array of entries"))?;
+    crate::base::limits::Limits::check(
+        format!("entries of {file}"),
+        crate::base::limits::Limits::global().max_dataset_samples,
+        entries.len() as u64,
+    )?;
 
-    let test_ids: Option<HashSet<String>> = match test_list {
-        Some((t, _)) => {
-            // The release strips only '\n'; a '\r' of a CRLF file is
-            // dropped too here.
-            Some(
-                t.split('\n')
-                    .map(|l| format!("img{}", l.strip_suffix('\r').unwrap_or(l)))
-                    .collect(),
-            )
-        }
-        None => None,
-    };
+    // The release strips only '\n'; a '\r' of a CRLF file is dropped too
+    // here.
+    let test_ids: Option<HashSet<String>> = test_list.map(|(t, _)| {
+        t.split('\n')
+            .map(|l| format!("img{}", l.strip_suffix('\r').unwrap_or(l)))
+            .collect()
+    });
 
     let mut samples = Vec::new();
     for class in &classes {
@@ -209,6 +209,10 @@ fn sample(ctx: &Ctx, e: &Value, root: &Path, class: &str) -> Result<Sample> {
     let img = ctx.str(e, "img")?;
     let mask = ctx.str(e, "mask")?;
     let mut model = ctx.str(e, "model")?.to_string();
+    // Paths resolved under the root stay under it.
+    for (key, p) in [("img", img), ("mask", mask), ("model", model.as_str())] {
+        crate::io::fs::check_relative_path(&ctx.at(key), p)?;
+    }
     if class == "chair" {
         if let Some(m) = CHAIR_MULTI_MODELS.iter().find(|m| model.contains(*m)) {
             model = format!("model/chair/{m}/model.obj");
