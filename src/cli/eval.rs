@@ -196,9 +196,9 @@ fn run_config(a: &EvalArgs, kind: DsKind) -> Result<Config> {
     let mut config = match a.profile {
         // Evaluation takes each mesh's own vertex list (the released
         // MeshDataBase points are not wired into eval yet).
-        ProfileArg::Release => Config {
+        ProfileArg::Release | ProfileArg::ReleaseSingleImage => Config {
             mesh_points: crate::base::config::MeshPointsSource::MeshVertices,
-            ..Config::release(kind)
+            ..Config::new(a.profile.into(), kind)
         },
         ProfileArg::Paper => Config::paper(kind),
     };

@@ -178,6 +178,22 @@ pub struct RunArgs {
     /// else white) and prints one warning naming the file.
     #[arg(long)]
     pub texture_fallback: bool,
+    /// Where the mesh points come from (docs/spec.md 2; default: the
+    /// profile's, release-trimesh for the release profiles, mesh-vertices
+    /// for paper).
+    #[arg(long, value_enum, conflicts_with_all = ["replay", "points"])]
+    pub mesh_points: Option<MeshPointsArg>,
+    /// The meshes of the release's mesh database, for release-trimesh
+    /// padding: a folder (its `.obj` files, recursively, sorted by path) or
+    /// a text file listing OBJ paths in database order (one per line,
+    /// relative to the file). Must contain `--mesh`. Default: the mesh alone.
+    #[arg(long, value_name = "DIR|LIST", conflicts_with_all = ["replay", "points"])]
+    pub mesh_db: Option<PathBuf>,
+    /// Take the mesh points from this file: `.npy` (`N x 3`, used for the
+    /// initialisation and the crop) or safetensors with `points/init` and
+    /// `points/crop` (as every dump records them).
+    #[arg(long, value_name = "FILE")]
+    pub points: Option<PathBuf>,
     /// Print the result as JSON.
     #[arg(long)]
     pub json: bool,
@@ -189,8 +205,21 @@ pub struct RunArgs {
 /// `--profile` values.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum ProfileArg {
+    /// The paper's equations.
     Paper,
+    /// The released code's evaluation path.
     Release,
+    /// The released single-image script (`K_init = [f0, H/2, W/2]`).
+    ReleaseSingleImage,
+}
+
+/// `--mesh-points` values.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum MeshPointsArg {
+    /// The loaded mesh's vertex list (tobj order).
+    MeshVertices,
+    /// The released MeshDataBase's vertex array (trimesh 3.5.16 rules).
+    ReleaseTrimesh,
 }
 
 /// `--dataset` values.
@@ -508,6 +537,49 @@ struct ReplaySource {
     recorded: usize,
 }
 
+/// The OBJ files of `--mesh-db`: a folder's `.obj` files (recursively,
+/// sorted by path) or a list file's lines (relative to the list's folder).
+fn mesh_database(path: &Path) -> Result<Vec<PathBuf>> {
+    let mut out = Vec::new();
+    if path.is_dir() {
+        fn walk(d: &Path, out: &mut Vec<PathBuf>) -> Result<()> {
+            for e in std::fs::read_dir(d).map_err(|e| Error::io(d, e))? {
+                let p = e.map_err(|e| Error::io(d, e))?.path();
+                if p.is_dir() {
+                    walk(&p, out)?;
+                } else if p.extension().is_some_and(|x| x.eq_ignore_ascii_case("obj")) {
+                    out.push(p);
+                }
+            }
+            Ok(())
+        }
+        walk(path, &mut out)?;
+        out.sort();
+    } else {
+        let text = crate::io::fs::read_text(path)?;
+        let base = path.parent().map(Path::to_path_buf).unwrap_or_default();
+        out = text
+            .lines()
+            .map(str::trim)
+            .filter(|l| !l.is_empty() && !l.starts_with('#'))
+            .map(|l| base.join(l))
+            .collect();
+    }
+    if out.is_empty() {
+        return Err(Error::invalid(
+            "--mesh-db",
+            format!("{}: no OBJ files", path.display()),
+        ));
+    }
+    let max = crate::base::limits::Limits::global().max_dataset_samples;
+    crate::base::limits::Limits::check(
+        format!("--mesh-db {}: meshes", path.display()),
+        max,
+        out.len() as u64,
+    )?;
+    Ok(out)
+}
+
 fn replay_source(path: &Path, args: &RunArgs) -> Result<ReplaySource> {
     let dump = Dump::read(path)?;
     let shown = path.display().to_string();
@@ -741,14 +813,28 @@ fn run_typed<T: Real + IntoDumpData>(args: &RunArgs, prep: Prepared) -> Result<i
             e => e,
         },
     )?;
-    // Mesh vertices for a fresh run; a replayed dump's own points rule
-    // (release-trimesh points are read from the OBJ file).
-    let points = crate::pipeline::MeshPoints::<T>::for_run(
-        &cfg,
-        renderer.mesh(),
-        Some(args.mesh.as_path()),
-        &[],
-    )?;
+    // The points (docs/spec.md 2): from --points, from the replayed dump
+    // when it records them, else by the configuration's rule.
+    let recorded = match (&args.points, &args.replay) {
+        (Some(p), _) => Some(p.clone()),
+        (None, Some(r)) if Dump::read(r)?.get("points/crop").is_some() => Some(r.clone()),
+        _ => None,
+    };
+    let points = match recorded {
+        Some(p) => crate::pipeline::MeshPoints::<T>::from_file(&p)?,
+        None => {
+            let db = match &args.mesh_db {
+                Some(d) => mesh_database(d)?,
+                None => Vec::new(),
+            };
+            crate::pipeline::MeshPoints::<T>::for_run(
+                &cfg,
+                renderer.mesh(),
+                Some(args.mesh.as_path()),
+                &db,
+            )?
+        }
+    };
     let mut pipe = Pipeline::<T>::with_points(
         cfg.clone(),
         renderer.clone(),
@@ -884,6 +970,7 @@ impl From<ProfileArg> for Profile {
         match p {
             ProfileArg::Paper => Profile::Paper,
             ProfileArg::Release => Profile::Release,
+            ProfileArg::ReleaseSingleImage => Profile::ReleaseSingleImage,
         }
     }
 }
@@ -980,7 +1067,16 @@ fn prepare(args: &RunArgs) -> Result<Prepared> {
                 args.profile.unwrap_or(ProfileArg::Paper).into(),
                 args.dataset.unwrap_or(DatasetArg::Pix3d).into(),
             );
-            cfg.mesh_points = crate::base::config::MeshPointsSource::MeshVertices;
+            if let Some(m) = args.mesh_points {
+                cfg.mesh_points = match m {
+                    MeshPointsArg::MeshVertices => {
+                        crate::base::config::MeshPointsSource::MeshVertices
+                    }
+                    MeshPointsArg::ReleaseTrimesh => {
+                        crate::base::config::MeshPointsSource::ReleaseTrimesh
+                    }
+                };
+            }
             (cfg, args.f64)
         }
     };

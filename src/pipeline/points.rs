@@ -170,9 +170,12 @@ impl<T: Real> MeshPoints<T> {
             let (shape, data) = crate::io::npy::parse_f64(&bytes, &origin)?;
             vec![("points".into(), shape, data)]
         } else {
-            crate::io::safetensors::parse(&bytes, &origin, limits)?
-                .tensors
+            let tensors = crate::io::safetensors::parse(&bytes, &origin, limits)?.tensors;
+            let wanted = [Name::InitPoints.to_string(), Name::CropPoints.to_string()];
+            let has_both = wanted.iter().all(|w| tensors.iter().any(|t| &t.name == w));
+            tensors
                 .into_iter()
+                .filter(|t| !has_both || wanted.contains(&t.name))
                 .map(|t| {
                     let v = match &t.data {
                         Data::F32(_) | Data::F64(_) => Ok(t.data.to_f64()),

@@ -45,6 +45,8 @@ fn run_args(obs: &Path) -> Vec<String> {
         "720,720,320,320".into(),
         "--profile".into(),
         "release".into(),
+        "--mesh-points".into(),
+        "mesh-vertices".into(),
         "--iterations".into(),
         "1".into(),
         "--oracle-pose".into(),

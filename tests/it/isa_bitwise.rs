@@ -179,6 +179,8 @@ fn oracle_run_is_bitwise_identical_under_haswell() {
             "720,720,320,320".into(),
             "--profile".into(),
             "release".into(),
+            "--mesh-points".into(),
+            "mesh-vertices".into(),
             "--iterations".into(),
             "2".into(),
             "--oracle-pose".into(),

@@ -238,3 +238,106 @@ fn points_files_are_checked() {
     std::fs::write(d.path().join("junk.safetensors"), b"not a file").unwrap();
     assert!(MeshPoints::<f64>::from_file(&d.path().join("junk.safetensors")).is_err());
 }
+
+fn run_cli(args: &[&str]) -> (i32, String, String) {
+    let o = std::process::Command::new(crate::support::EXE)
+        .current_dir(root())
+        .args(args)
+        .output()
+        .unwrap();
+    (
+        o.status.code().unwrap_or(-1),
+        String::from_utf8_lossy(&o.stdout).into_owned(),
+        String::from_utf8_lossy(&o.stderr).into_owned(),
+    )
+}
+
+#[test]
+fn run_takes_release_points_from_the_database_and_records_them() {
+    let d = tempfile::tempdir().unwrap();
+    let dump = d.path().join("d.safetensors");
+    let dump_s = dump.to_str().unwrap();
+    let base = [
+        "run",
+        "--image",
+        "golden/robust/chair.png",
+        "--mesh",
+        "golden/meshes/toy_chair/chair.obj",
+        "--box",
+        "90,0,324,286",
+        "--K",
+        "600,600,200,150",
+        "--profile",
+        "release",
+        "--iterations",
+        "1",
+        "--oracle-pose",
+        "0.783572,-0.058775,0.618515,0.183637,0.972946,-0.140188,-0.593543,0.223430,0.773166,0.02,-0.01,1.6",
+        "--oracle-K",
+        "520,520,200,150",
+    ];
+    // The chair alone: the release's assertion, as a clear error.
+    let (code, _, err) = run_cli(&base);
+    assert_eq!(code, 2, "{err}");
+    assert!(
+        err.contains("2000") && err.contains("1923") && err.contains("--mesh-db"),
+        "{err}"
+    );
+    // In the golden "pair" database: padded to 2522 with the shared
+    // generator, then sample_points(2000), bit for bit.
+    let mut a = base.to_vec();
+    a.extend([
+        "--mesh-db",
+        "golden/release_points/pair.txt",
+        "--dump",
+        dump_s,
+        "--dump-level",
+        "geometry",
+    ]);
+    let (code, _, err) = run_cli(&a);
+    assert_eq!(code, 0, "{err}");
+    let got = focalpose::dump::Dump::read(&dump).unwrap();
+    let b = blob();
+    let st = SafeTensors::deserialize(&b).unwrap();
+    let bits = |name: &str| -> Vec<u32> {
+        match &got.get(name).unwrap().data {
+            focalpose::dump::DumpData::F32(v) => v.iter().map(|x| x.to_bits()).collect(),
+            other => panic!("{name}: {}", other.dtype_name()),
+        }
+    };
+    assert_eq!(
+        bits("points/init"),
+        bits32(&st, "batched_pair.points_f32")[..2522 * 3].to_vec()
+    );
+    assert_eq!(
+        bits("points/crop"),
+        bits32(&st, "batched_pair.sample_points_f32")[..2000 * 3].to_vec()
+    );
+    // The recorded points fed back with --points give the same run.
+    let dump2 = d.path().join("d2.safetensors");
+    let mut a = base.to_vec();
+    a.extend([
+        "--points",
+        dump_s,
+        "--dump",
+        dump2.to_str().unwrap(),
+        "--dump-level",
+        "geometry",
+    ]);
+    let (code, _, err) = run_cli(&a);
+    assert_eq!(code, 0, "{err}");
+    let r = focalpose::dump::compare::compare(
+        &focalpose::dump::Dump::read(&dump2).unwrap(),
+        &got,
+        &focalpose::dump::compare::Tolerances::exact(),
+    );
+    assert!(r.passed() && r.tensors.len() > 20, "{}", r.to_text());
+    // A points file of the wrong shape is a typed error naming it.
+    let bad = d.path().join("bad.npy");
+    std::fs::write(&bad, focalpose::npy::f64_bytes(&[2, 2], &[0.0; 4])).unwrap();
+    let mut a = base.to_vec();
+    a.extend(["--points", bad.to_str().unwrap()]);
+    let (code, _, err) = run_cli(&a);
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("bad.npy") && err.contains("N x 3"), "{err}");
+}

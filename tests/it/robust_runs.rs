@@ -88,6 +88,11 @@ impl Case {
             &self.k_arg(),
             "--texture-fallback",
             "--json",
+            // Several of these meshes have fewer points than the release's
+            // 2000-point sample as the released loader reads them: these
+            // tests are about the loop, so they take the mesh's vertices.
+            "--mesh-points",
+            "mesh-vertices",
         ])
     }
 }
@@ -853,6 +858,8 @@ fn item5_the_reduced_width_network_fails_clearly_and_keeps_its_dump() {
         &c.box_arg(),
         "--profile",
         "release",
+        "--mesh-points",
+        "mesh-vertices",
         "--coarse",
         "golden/resnet/r50_div16.pth.tar",
         "--refiner",
