@@ -24,9 +24,75 @@ use crate::stages::network::{generate_weights, FocalPoseNet, ResNetConfig, State
 use crate::stages::render::{RenderParams, Renderer};
 use crate::{BBox, Error, Intrinsics, Pose, Real, Result};
 
-/// The demo mesh, committed in the repository.
+/// The demo chair's OBJ, embedded in the binary (committed as
+/// `golden/meshes/toy_chair/chair.obj`), so that an installed binary runs
+/// the demo from any folder.
+pub const DEMO_OBJ: &[u8] = include_bytes!("../../golden/meshes/toy_chair/chair.obj");
+/// Its MTL file (`chair.mtl`).
+pub const DEMO_MTL: &[u8] = include_bytes!("../../golden/meshes/toy_chair/chair.mtl");
+/// Its texture (`chair_wood.png`).
+pub const DEMO_TEXTURE: &[u8] = include_bytes!("../../golden/meshes/toy_chair/chair_wood.png");
+/// The golden dump of the demo's network run, embedded for the demo's
+/// check (committed as `golden/demo/network_dump.safetensors`).
+pub const DEMO_GOLDEN_DUMP: &[u8] = include_bytes!("../../golden/demo/network_dump.safetensors");
+
+/// The embedded demo mesh, loaded from memory.
+pub fn demo_mesh() -> Result<Mesh> {
+    Mesh::load_obj_from_bytes(
+        DEMO_OBJ,
+        &[("chair.mtl", DEMO_MTL)],
+        &[("chair_wood.png", DEMO_TEXTURE)],
+        &LoadOptions::default(),
+        "embedded demo chair.obj",
+    )
+}
+
+/// The demo mesh as files, for the commands that copy a mesh into a
+/// dataset (`synth` without `--mesh`, `eval --demo`): the embedded bytes
+/// written once into the user's cache folder
+/// (`$XDG_CACHE_HOME/focalpose/demo-<hash>/`, else `~/.cache/...`, else the
+/// system temporary folder), checked byte for byte on every call and
+/// rewritten atomically when they differ.
 pub fn demo_mesh_path() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("golden/meshes/toy_chair/chair.obj")
+    match demo_mesh_files() {
+        Ok(p) => p,
+        // Last resort: the committed copy the binary was built from.
+        Err(_) => Path::new(env!("CARGO_MANIFEST_DIR")).join("golden/meshes/toy_chair/chair.obj"),
+    }
+}
+
+fn demo_mesh_files() -> Result<PathBuf> {
+    let files: [(&str, &[u8]); 3] = [
+        ("chair.obj", DEMO_OBJ),
+        ("chair.mtl", DEMO_MTL),
+        ("chair_wood.png", DEMO_TEXTURE),
+    ];
+    let mut h = 0u64;
+    for (n, b) in files {
+        h ^= crate::base::rng::fnv1a64(n.as_bytes()).rotate_left(7) ^ crate::base::rng::fnv1a64(b);
+    }
+    let base = std::env::var_os("XDG_CACHE_HOME")
+        .map(PathBuf::from)
+        .or_else(|| std::env::var_os("HOME").map(|h| PathBuf::from(h).join(".cache")))
+        .unwrap_or_else(std::env::temp_dir);
+    let dir = base.join("focalpose").join(format!("demo-{h:016x}"));
+    std::fs::create_dir_all(&dir).map_err(|e| Error::io(&dir, e))?;
+    let meta = std::fs::symlink_metadata(&dir).map_err(|e| Error::io(&dir, e))?;
+    if !meta.file_type().is_dir() {
+        return Err(Error::invalid(
+            "demo cache",
+            format!("{} is not a folder", dir.display()),
+        ));
+    }
+    for (n, b) in files {
+        let p = dir.join(n);
+        let same = std::fs::symlink_metadata(&p).is_ok_and(|m| m.file_type().is_file())
+            && crate::io::fs::read_file_bounded_by(&p, b.len() as u64).is_ok_and(|got| got == b);
+        if !same {
+            crate::io::fs::write_atomic(&p, b)?;
+        }
+    }
+    Ok(dir.join("chair.obj"))
 }
 
 /// The committed golden dump of the network run.
@@ -76,7 +142,7 @@ pub fn demo_case() -> Result<DemoCase> {
         mesh_points: crate::base::config::MeshPointsSource::MeshVertices,
         ..Config::release(DatasetKind::Pix3d)
     };
-    let mesh = Mesh::load_obj(&demo_mesh_path(), &LoadOptions::default())?;
+    let mesh = demo_mesh()?;
     let renderer = Arc::new(Renderer::new(Arc::new(mesh))?);
     // Ground truth: the y-up chair upright, seen from slightly above, 1.8 m
     // away (object y maps to camera -y, image up).
@@ -233,8 +299,10 @@ pub fn observation<T: Real>(case: &DemoCase) -> Observation<T> {
 /// Compare a dump with the golden one: bitwise where possible, else within
 /// the default tolerances. Returns `(bitwise, report)`.
 pub fn verify_against_golden(dump: &Dump) -> Result<(bool, Report)> {
-    let path = golden_dump_path();
-    let golden = Dump::read(&path)?;
+    let golden = Dump::from_bytes(
+        DEMO_GOLDEN_DUMP,
+        "embedded golden/demo/network_dump.safetensors",
+    )?;
     let exact = compare(dump, &golden, &Tolerances::exact());
     if exact.passed() && exact.only_in_b.is_empty() {
         return Ok((true, exact));
@@ -302,7 +370,7 @@ pub fn run_demo(out_dir: &Path) -> Result<(Value, bool)> {
     let ok = report.passed();
     let summary = json!({
         "case": {
-            "mesh": demo_mesh_path().display().to_string(),
+            "mesh": "embedded golden/meshes/toy_chair/chair.obj",
             "profile": "release",
             "image_size": [case.picture.height, case.picture.width],
             "gt_TCO": case.gt_pose.to_matrix4(),
@@ -317,7 +385,7 @@ pub fn run_demo(out_dir: &Path) -> Result<(Value, bool)> {
             "note": "seeded untrained weights: a numeric reference, not an estimate",
             "final_f": net.k.fx,
             "final": errors_json(simple_errors(&net.pose, &net.k, &case.gt_pose, &case.gt_k)),
-            "golden_dump": golden_dump_path().display().to_string(),
+            "golden_dump": "embedded golden/demo/network_dump.safetensors",
             "bitwise_equal_to_golden": bitwise,
             "within_tolerance_of_golden": ok,
             "first_divergence": report.first_failure,

@@ -193,9 +193,17 @@ fn run_rejects_weights_of_the_wrong_architecture() {
 
 #[test]
 fn demo_runs_and_passes_its_golden_check() {
+    // As an installed binary would: a copy of the executable, run from an
+    // empty folder, with its own cache folder: the demo's mesh, texture and
+    // golden dump are embedded in the binary.
     let d = tmpdir("demo");
+    let exe = d.join("focalpose");
+    std::fs::copy(crate::support::EXE, &exe).unwrap();
+    let cache = d.join("cache");
     let outdir = d.join("demo_out");
-    let (code, stdout, stderr) = out(bin().args(["demo", "--out", outdir.to_str().unwrap()]));
+    let mut cmd = Command::new(&exe);
+    cmd.current_dir(&d).env("XDG_CACHE_HOME", &cache);
+    let (code, stdout, stderr) = out(cmd.args(["demo", "--out", "demo_out"]));
     assert_eq!(code, 0, "{stdout}{stderr}");
     assert!(stdout.contains("golden dump check: PASS"), "{stdout}");
     assert!(stdout.contains("UNTRAINED"), "{stdout}");
@@ -213,4 +221,31 @@ fn demo_runs_and_passes_its_golden_check() {
             .unwrap();
     assert!(s["oracle"]["final"]["rotation_rad"].as_f64().unwrap() < 1e-9);
     assert!(s["oracle"]["final"]["focal_rel"].as_f64().unwrap() < 1e-12);
+    assert_eq!(
+        s["case"]["mesh"],
+        "embedded golden/meshes/toy_chair/chair.obj"
+    );
+    // synth without --mesh copies the embedded chair out of the cache
+    // folder, byte for byte the committed files.
+    let mut cmd = Command::new(&exe);
+    cmd.current_dir(&d).env("XDG_CACHE_HOME", &cache);
+    let (code, stdout, stderr) = out(cmd.args(["synth", "--n", "1", "--out", "synth_out"]));
+    assert_eq!(code, 0, "{stdout}{stderr}");
+    let extracted: Vec<_> = std::fs::read_dir(cache.join("focalpose"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
+    assert_eq!(extracted.len(), 1, "{extracted:?}");
+    for f in ["chair.obj", "chair.mtl", "chair_wood.png"] {
+        assert_eq!(
+            std::fs::read(extracted[0].join(f)).unwrap(),
+            std::fs::read(
+                crate::support::root()
+                    .join("golden/meshes/toy_chair")
+                    .join(f)
+            )
+            .unwrap(),
+            "{f}"
+        );
+    }
 }

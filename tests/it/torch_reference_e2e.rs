@@ -219,9 +219,10 @@ fn demo_case_is_the_demo() {
     assert_eq!(nums(&c["box"]), case.bbox.to_array().to_vec());
     let k = case.gt_k;
     assert_eq!(nums(&c["K"]), vec![k.fx, k.fy, k.cx, k.cy]);
+    // The case's mesh is the demo's (embedded) mesh, byte for byte.
     assert_eq!(
-        common::root().join(c["mesh"].as_str().unwrap()),
-        demo::demo_mesh_path()
+        std::fs::read(common::root().join(c["mesh"].as_str().unwrap())).unwrap(),
+        demo::DEMO_OBJ
     );
     assert_eq!(c["coarse"].as_u64(), Some(demo::WEIGHT_SEED_COARSE));
     assert_eq!(c["refiner"].as_u64(), Some(demo::WEIGHT_SEED_REFINER));
