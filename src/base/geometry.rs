@@ -417,3 +417,22 @@ pub fn transform_points<T: Real>(pose: &Pose<T>, pts: &[Vec3<T>]) -> Result<Vec<
     check_points("transform_points: points", pts)?;
     Ok(pts.iter().map(|p| pose.transform(p)).collect())
 }
+
+/// Rotation about x by `a` radians (`[[1,0,0],[0,c,-s],[0,s,c]]`, libm
+/// sine and cosine): the one axis-rotation helper of the crate.
+pub fn rot_x(a: f64) -> Mat3<f64> {
+    let (s, c) = (libm::sin(a), libm::cos(a));
+    [[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]]
+}
+
+/// Rotation about y by `a` radians (`[[c,0,s],[0,1,0],[-s,0,c]]`).
+pub fn rot_y(a: f64) -> Mat3<f64> {
+    let (s, c) = (libm::sin(a), libm::cos(a));
+    [[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]]
+}
+
+/// Rotation about z by `a` radians (`[[c,-s,0],[s,c,0],[0,0,1]]`).
+pub fn rot_z(a: f64) -> Mat3<f64> {
+    let (s, c) = (libm::sin(a), libm::cos(a));
+    [[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]
+}

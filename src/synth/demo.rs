@@ -124,15 +124,6 @@ pub struct DemoCase {
     pub bbox: BBox<f64>,
 }
 
-fn rot_x(a: f64) -> [[f64; 3]; 3] {
-    let (s, c) = (a.sin(), a.cos());
-    [[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]]
-}
-fn rot_y(a: f64) -> [[f64; 3]; 3] {
-    let (s, c) = (a.sin(), a.cos());
-    [[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]]
-}
-
 /// Build the demo case: load the mesh, render the observation.
 pub fn demo_case() -> Result<DemoCase> {
     // The demo chair has 1923 vertices as the released loader reads it
@@ -147,7 +138,10 @@ pub fn demo_case() -> Result<DemoCase> {
     // Ground truth: the y-up chair upright, seen from slightly above, 1.8 m
     // away (object y maps to camera -y, image up).
     let flip = [[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]];
-    let r = mat_mul(&rot_x(0.4), &mat_mul(&rot_y(0.7), &flip));
+    let r = mat_mul(
+        &crate::base::geometry::rot_x(0.4),
+        &mat_mul(&crate::base::geometry::rot_y(0.7), &flip),
+    );
     let gt_pose = Pose::new(r, [0.06, -0.04, 1.8]);
     let gt_k = Intrinsics::new(720.0, 720.0, 320.0, 320.0);
     let (h, w) = config.full_image_size();

@@ -41,13 +41,8 @@ pub use crate::base::rng::SplitMix64 as Rng;
 
 /// transforms3d `euler2mat(ai, aj, ak, 'sxyz')` = `Rz(ak) Ry(aj) Rx(ai)`.
 pub fn euler_sxyz(ai: f64, aj: f64, ak: f64) -> Mat3<f64> {
-    let (si, ci) = (libm::sin(ai), libm::cos(ai));
-    let (sj, cj) = (libm::sin(aj), libm::cos(aj));
-    let (sk, ck) = (libm::sin(ak), libm::cos(ak));
-    let rx = [[1.0, 0.0, 0.0], [0.0, ci, -si], [0.0, si, ci]];
-    let ry = [[cj, 0.0, sj], [0.0, 1.0, 0.0], [-sj, 0.0, cj]];
-    let rz = [[ck, -sk, 0.0], [sk, ck, 0.0], [0.0, 0.0, 1.0]];
-    mat_mul(&mat_mul(&rz, &ry), &rx)
+    use crate::base::geometry::{rot_x, rot_y, rot_z};
+    mat_mul(&mat_mul(&rot_z(ak), &rot_y(aj)), &rot_x(ai))
 }
 
 /// Rotation uniform on SO(3) (Shoemake: unit quaternion from three

@@ -50,15 +50,6 @@ pub struct Scene {
     pub image_hw: (usize, usize),
 }
 
-fn rot(axis: usize, a: f64) -> [[f64; 3]; 3] {
-    let (s, c) = (libm::sin(a), libm::cos(a));
-    match axis {
-        0 => [[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]],
-        1 => [[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]],
-        _ => [[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]],
-    }
-}
-
 /// The embedded default's `n` scenes of mesh 0 at 640 x 640: the y-up
 /// object upright (object y to camera -y), yaw `0.5 + 1.3 i` rad, pitch
 /// `0.25 + 0.1 (i mod 3)` rad, distance `1.6 + 0.2 (i mod 4)` m, offset
@@ -70,7 +61,10 @@ pub fn demo_scenes(n: usize) -> Vec<Scene> {
         .map(|i| {
             let yaw = 0.5 + 1.3 * i as f64;
             let pitch = 0.25 + 0.1 * (i % 3) as f64;
-            let r = mat_mul(&rot(0, pitch), &mat_mul(&rot(1, yaw), &flip));
+            let r = mat_mul(
+                &crate::base::geometry::rot_x(pitch),
+                &mat_mul(&crate::base::geometry::rot_y(yaw), &flip),
+            );
             let z = 1.6 + 0.2 * (i % 4) as f64;
             let t = [0.05 * ((i % 3) as f64 - 1.0), 0.03 * (i % 2) as f64, z];
             let f = 600.0 + 80.0 * (i % 5) as f64;
