@@ -9,13 +9,11 @@ use super::args::parse_numbers;
 use crate::base::config::{Config, DatasetKind, Profile};
 use crate::dump::names::{iter_name, IterTensor};
 use crate::dump::{Dump, IntoDumpData};
+use crate::eval::predictor::PredictorChoice;
 use crate::io::mesh::{LoadOptions, Mesh};
 use crate::io::picture::Picture;
-use crate::pipeline::{
-    DumpLevel, NetworkPredictor, Observation, OraclePredictor, Pipeline, Predictor,
-    ReplayPredictor, RunResult,
-};
-use crate::stages::network::{FocalPoseNet, ResNetConfig, StateDict};
+use crate::pipeline::{DumpLevel, Observation, Pipeline, Predictor, RunResult};
+use crate::stages::network::ResNetConfig;
 use crate::stages::render::Renderer;
 use crate::{BBox, Error, Intrinsics, Pose, Real, Result};
 
@@ -467,12 +465,6 @@ pub fn load_renderer_with(path: &Path, opts: &LoadOptions) -> Result<Arc<Rendere
     Ok(Arc::new(Renderer::new(Arc::new(mesh))?))
 }
 
-/// Load a network from weights.
-pub fn load_net<T: Real>(cfg: &ResNetConfig, path: &Path) -> Result<Arc<FocalPoseNet<T>>> {
-    let sd = StateDict::load(path)?;
-    Ok(Arc::new(FocalPoseNet::from_state_dict(cfg, &sd)?))
-}
-
 /// The final render blended over the picture, everything in the picture's
 /// frame: the panel input | prediction, or input | ground truth |
 /// prediction when a ground truth is given.
@@ -848,7 +840,8 @@ fn run_typed<T: Real + IntoDumpData>(args: &RunArgs, prep: Prepared) -> Result<i
         bbox: bbox.cast(),
         k: k_given.cast(),
     };
-    let mut predictor: Box<dyn Predictor<T>> = if let Some(p) = &args.oracle_pose {
+    // One predictor choice for run and eval (crate::eval::predictor).
+    let (choice, target) = if let Some(p) = &args.oracle_pose {
         let target_pose = parse_pose("--oracle-pose", p)?;
         let target_k_input = match &args.oracle_k {
             Some(s) => parse_k("--oracle-K", s)?,
@@ -863,12 +856,12 @@ fn run_typed<T: Real + IntoDumpData>(args: &RunArgs, prep: Prepared) -> Result<i
             &pipe.init_points,
         )?;
         check_oracle_k(&target_k_input, &map.k_inv(&k0.cast()), map.input_hw)?;
-        Box::new(OraclePredictor {
-            target_pose: target_pose.cast(),
-            target_k: target_k.cast(),
-        })
+        (
+            PredictorChoice::Oracle,
+            Some((target_pose.cast(), target_k.cast())),
+        )
     } else if let Some(src) = replay {
-        Box::new(ReplayPredictor { dump: src.dump })
+        (PredictorChoice::Replay(Arc::new(src.dump)), None)
     } else {
         let (Some(c), Some(r)) = (&args.coarse, &args.refiner) else {
             return Err(Error::invalid(
@@ -876,12 +869,12 @@ fn run_typed<T: Real + IntoDumpData>(args: &RunArgs, prep: Prepared) -> Result<i
                 "give --coarse and --refiner weights, --oracle-pose with --oracle-K, or --replay",
             ));
         };
-        let net_cfg = args.arch.config(args.width_divisor);
-        Box::new(NetworkPredictor {
-            coarse: load_net::<T>(&net_cfg, c)?,
-            refiner: load_net::<T>(&net_cfg, r)?,
-        })
+        (
+            PredictorChoice::network(&args.arch.config(args.width_divisor), c, r)?,
+            None,
+        )
     };
+    let mut predictor: Box<dyn Predictor<T>> = choice.make(target, 0)?;
     let annotate = |dump: &mut Dump| {
         for (key, v) in [
             ("image", json!(args.image.display().to_string())),
