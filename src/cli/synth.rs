@@ -35,6 +35,10 @@ pub struct SynthArgs {
     /// Replace an earlier focalpose output folder at --out.
     #[arg(long)]
     pub force: bool,
+    /// A missing MTL file or texture renders with the default colour (Kd,
+    /// else white) and is not copied; one warning names the file.
+    #[arg(long)]
+    pub texture_fallback: bool,
 }
 
 fn parse_mesh(s: &str, i: usize) -> Result<SynthMesh> {
@@ -103,12 +107,16 @@ pub fn run(a: SynthArgs) -> Result<i32> {
         .transpose()?;
     let inputs: Vec<&std::path::Path> = meshes.iter().map(|m| m.obj.as_path()).collect();
     let out = OutDir::prepare("--out", &a.out, a.force, &inputs)?;
-    let scenes = sample_scenes(&meshes, a.n as usize, a.seed, shard)?;
+    let opts = crate::io::mesh::LoadOptions {
+        texture_fallback_to_kd: a.texture_fallback,
+        ..crate::io::mesh::LoadOptions::default()
+    };
+    let scenes = sample_scenes(&meshes, a.n as usize, a.seed, shard, &opts)?;
     if scenes.is_empty() {
         eprintln!("shard has no scenes");
         return Ok(0);
     }
-    write_pix3d_indexed(&meshes, &scenes, out.path())?;
+    write_pix3d_indexed(&meshes, &scenes, out.path(), &opts)?;
     out.commit()?;
     println!(
         "wrote {} scenes: {}",

@@ -92,7 +92,7 @@ fn copy_named(from: &Path, name: &str, src_dir: &Path, dest: &Path) -> Result<Ve
     Ok(bytes)
 }
 
-fn copy_mesh_files(m: &SynthMesh, dest: &Path) -> Result<()> {
+fn copy_mesh_files(m: &SynthMesh, dest: &Path, opts: &LoadOptions) -> Result<()> {
     std::fs::create_dir_all(dest).map_err(|e| Error::io(dest, e))?;
     let src_dir = m.obj.parent().unwrap_or(Path::new("."));
     let text = crate::io::fs::read_text(&m.obj)?;
@@ -100,12 +100,37 @@ fn copy_mesh_files(m: &SynthMesh, dest: &Path) -> Result<()> {
     // The MTL files it names, and the textures those name.
     for l in text.lines() {
         if let Some(mtl) = l.trim().strip_prefix("mtllib ") {
-            let mt = copy_named(&m.obj, mtl.trim(), src_dir, dest)?;
+            let mt = match copy_named(&m.obj, mtl.trim(), src_dir, dest) {
+                Ok(mt) => mt,
+                // As the loader does: a missing MTL renders with the
+                // default colour (one warning), and is not copied.
+                Err(Error::Io { path, source })
+                    if opts.texture_fallback_to_kd
+                        && source.kind() == std::io::ErrorKind::NotFound =>
+                {
+                    eprintln!(
+                        "warning: {}: MTL file not found, not copied",
+                        path.display()
+                    );
+                    continue;
+                }
+                Err(e) => return Err(e),
+            };
             let mt = String::from_utf8_lossy(&mt).into_owned();
             let mp = src_dir.join(mtl.trim());
             for ml in mt.lines() {
                 if let Some(tex) = ml.trim().strip_prefix("map_Kd ") {
-                    copy_named(&mp, tex.trim(), src_dir, dest)?;
+                    match copy_named(&mp, tex.trim(), src_dir, dest) {
+                        Err(Error::Io { path, source })
+                            if opts.texture_fallback_to_kd
+                                && source.kind() == std::io::ErrorKind::NotFound =>
+                        {
+                            eprintln!("warning: {}: texture not found, not copied", path.display());
+                        }
+                        r => {
+                            r?;
+                        }
+                    }
                 }
             }
         }
@@ -119,7 +144,7 @@ fn copy_mesh_files(m: &SynthMesh, dest: &Path) -> Result<()> {
 /// unknown class, a missing mesh, a scene whose object is not visible.
 pub fn write_pix3d(meshes: &[SynthMesh], scenes: &[Scene], out: &Path) -> Result<PathBuf> {
     let indexed: Vec<(usize, Scene)> = scenes.iter().cloned().enumerate().collect();
-    write_pix3d_indexed(meshes, &indexed, out)
+    write_pix3d_indexed(meshes, &indexed, out, &LoadOptions::default())
 }
 
 /// [`write_pix3d`] for scenes with their global index (file names use it,
@@ -130,6 +155,7 @@ pub fn write_pix3d_indexed(
     meshes: &[SynthMesh],
     scenes: &[(usize, Scene)],
     out: &Path,
+    opts: &LoadOptions,
 ) -> Result<PathBuf> {
     if scenes.is_empty() {
         return Err(Error::invalid("synth", "no scenes"));
@@ -153,9 +179,9 @@ pub fn write_pix3d_indexed(
                 what: format!("synth mesh {}", m.obj.display()),
             });
         }
-        let mesh = Mesh::load_obj(&m.obj, &LoadOptions::default())?;
+        let mesh = Mesh::load_obj(&m.obj, opts)?;
         renderers.push(Arc::new(Renderer::new(Arc::new(mesh))?));
-        copy_mesh_files(m, &out.join("model").join(&m.category).join(&m.name))?;
+        copy_mesh_files(m, &out.join("model").join(&m.category).join(&m.name), opts)?;
     }
     let entries: Vec<Value> = scenes
         .par_iter()
@@ -269,6 +295,7 @@ pub fn sample_scenes(
     n: usize,
     seed: u64,
     shard: Option<(usize, usize)>,
+    opts: &LoadOptions,
 ) -> Result<Vec<(usize, Scene)>> {
     if meshes.is_empty() {
         return Err(Error::invalid("synth", "no meshes"));
@@ -280,11 +307,7 @@ pub fn sample_scenes(
                 what: format!("synth mesh {}", m.obj.display()),
             });
         }
-        verts.push(
-            Mesh::load_obj(&m.obj, &LoadOptions::default())?
-                .vertices()
-                .to_vec(),
-        );
+        verts.push(Mesh::load_obj(&m.obj, opts)?.vertices().to_vec());
     }
     let idx = crate::eval::shard::shard_indices(n, shard)?;
     idx.into_iter()

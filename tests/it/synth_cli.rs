@@ -91,3 +91,38 @@ fn bad_input_exits_2() {
     assert_eq!(o.status.code(), Some(2));
     let _ = std::fs::remove_dir_all(d);
 }
+
+#[test]
+fn missing_mtl_needs_texture_fallback() {
+    // The torus names an MTL file that does not exist (issue 12 item 2).
+    let mesh = format!(
+        "{}:chair:torus",
+        crate::support::root()
+            .join("golden/meshes/missing_mtl/torus.obj")
+            .display()
+    );
+    let out = tmp("synth_missing_mtl");
+    let o = synth(&["--mesh", &mesh, "--n", "1"], &out);
+    assert_eq!(
+        o.status.code(),
+        Some(2),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    assert!(
+        String::from_utf8_lossy(&o.stderr).contains("MTL"),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    assert!(!out.exists());
+    let o = synth(&["--mesh", &mesh, "--n", "1", "--texture-fallback"], &out);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(0), "{err}");
+    assert!(
+        err.contains("warning") && err.contains("not found"),
+        "{err}"
+    );
+    assert_eq!(entries(&out).len(), 1);
+    assert!(out.join("model/chair/torus/model.obj").is_file());
+    let _ = std::fs::remove_dir_all(&out);
+}
