@@ -10,7 +10,7 @@ use clap::Args;
 use crate::base::geometry::{Intrinsics, Pose};
 use crate::io::fs::{check_outputs, write_files_atomic};
 use crate::io::mesh::{LoadOptions, Mesh};
-use crate::io::safetensors::{serialize, to_le, Data, NamedTensor};
+use crate::io::safetensors::{serialize, Data, NamedTensor};
 use crate::stages::render::{RenderOutput, RenderParams, Renderer};
 use crate::{Error, Result};
 
@@ -114,19 +114,6 @@ fn ext(p: &Path) -> String {
         .unwrap_or_default()
 }
 
-/// `.npy` (format 1.0) bytes of a little-endian f64 `H x W` array.
-pub fn npy_f64(h: usize, w: usize, data: &[f64]) -> Vec<u8> {
-    let mut header = format!("{{'descr': '<f8', 'fortran_order': False, 'shape': ({h}, {w}), }}");
-    let total = 10 + header.len() + 1;
-    header.push_str(&" ".repeat((64 - total % 64) % 64));
-    header.push('\n');
-    let mut out = b"\x93NUMPY\x01\x00".to_vec();
-    out.extend_from_slice(&(header.len() as u16).to_le_bytes());
-    out.extend_from_slice(header.as_bytes());
-    out.extend_from_slice(&to_le(data, f64::to_le_bytes));
-    out
-}
-
 fn tensor(name: &str, shape: Vec<usize>, data: Data) -> NamedTensor {
     NamedTensor {
         name: name.into(),
@@ -142,7 +129,7 @@ fn write_outputs(a: &RenderArgs, out: &RenderOutput) -> Result<()> {
     let mut files: Vec<(PathBuf, Vec<u8>)> = vec![(a.output.clone(), out.png_bytes()?)];
     if let Some(p) = &a.depth {
         let bytes = match ext(p).as_str() {
-            "npy" => npy_f64(h, w, &out.depth),
+            "npy" => crate::io::npy::f64_bytes(&[h, w], &out.depth),
             _ => serialize(
                 &[tensor("depth", vec![h, w], Data::F64(out.depth.clone()))],
                 None,

@@ -807,13 +807,21 @@ fn run_typed<T: Real + IntoDumpData>(args: &RunArgs, prep: Prepared) -> Result<i
     )?;
     // The points (docs/spec.md 2): from --points, from the replayed dump
     // when it records them, else by the configuration's rule.
-    let recorded = match (&args.points, &args.replay) {
-        (Some(p), _) => Some(p.clone()),
-        (None, Some(r)) if Dump::read(r)?.get("points/crop").is_some() => Some(r.clone()),
+    let recorded = match (&args.points, &replay) {
+        (Some(p), _) => Some(crate::pipeline::MeshPoints::<T>::from_file(p)?),
+        (None, Some(src)) => {
+            let origin = args
+                .replay
+                .as_deref()
+                .unwrap_or(Path::new("--replay"))
+                .display()
+                .to_string();
+            crate::pipeline::MeshPoints::<T>::from_dump(&src.dump, &origin)?
+        }
         _ => None,
     };
     let points = match recorded {
-        Some(p) => crate::pipeline::MeshPoints::<T>::from_file(&p)?,
+        Some(p) => p,
         None => {
             let db = match &args.mesh_db {
                 Some(d) => mesh_database(d)?,

@@ -24,8 +24,9 @@ use crate::base::nprandom::{
     gather_points, release_choice_ids, release_padding_ids, release_point_subset,
 };
 use crate::dump::names::Name;
+use crate::dump::Dump;
 use crate::io::mesh::Mesh;
-use crate::io::safetensors::Data;
+use crate::io::safetensors::{Data, NamedTensor};
 use crate::{Error, Real, Result};
 
 /// The points of one run.
@@ -166,33 +167,43 @@ impl<T: Real> MeshPoints<T> {
         let limits = crate::base::limits::Limits::global();
         let bytes = crate::io::fs::read_file_bounded_by(path, limits.max_file_bytes)?;
         let origin = path.display().to_string();
-        let arrays: Vec<(String, Vec<usize>, Vec<f64>)> = if bytes.starts_with(b"\x93NUMPY") {
+        let tensors = if bytes.starts_with(b"\x93NUMPY") {
             let (shape, data) = crate::io::npy::parse_f64(&bytes, &origin)?;
-            vec![("points".into(), shape, data)]
+            vec![NamedTensor {
+                name: "points".into(),
+                shape,
+                data: Data::F64(data),
+            }]
         } else {
-            let tensors = crate::io::safetensors::parse(&bytes, &origin, limits)?.tensors;
-            let wanted = [Name::InitPoints.to_string(), Name::CropPoints.to_string()];
-            let has_both = wanted.iter().all(|w| tensors.iter().any(|t| &t.name == w));
-            tensors
-                .into_iter()
-                .filter(|t| !has_both || wanted.contains(&t.name))
-                .map(|t| {
-                    let v = match &t.data {
-                        Data::F32(_) | Data::F64(_) => Ok(t.data.to_f64()),
-                        other => Err(Error::format(
-                            origin.clone(),
-                            format!(
-                                "tensor {}: dtype {} (points are F32 or F64)",
-                                t.name,
-                                other.dtype_name()
-                            ),
-                        )),
-                    }?;
-                    Ok((t.name, t.shape, v))
-                })
-                .collect::<Result<_>>()?
+            crate::io::safetensors::parse(&bytes, &origin, limits)?.tensors
         };
-        let to_points = |name: &str, shape: &[usize], v: &[f64]| -> Result<Vec<Vec3<f64>>> {
+        Self::from_tensors(&tensors, &origin)
+    }
+
+    /// The points a dump records (`points/init`, `points/crop`), `None`
+    /// for a dump without them; `origin` names the dump in errors.
+    pub fn from_dump(dump: &Dump, origin: &str) -> Result<Option<Self>> {
+        if dump.get(&Name::CropPoints.to_string()).is_none() {
+            return Ok(None);
+        }
+        Self::from_tensors(dump.tensors(), origin).map(Some)
+    }
+
+    /// [`MeshPoints::from_file`] on tensors already read.
+    fn from_tensors(tensors: &[NamedTensor], origin: &str) -> Result<Self> {
+        let limits = crate::base::limits::Limits::global();
+        let to_points = |t: &NamedTensor| -> Result<Vec<Vec3<f64>>> {
+            let name = &t.name;
+            if !matches!(t.data, Data::F32(_) | Data::F64(_)) {
+                return Err(Error::format(
+                    origin,
+                    format!(
+                        "tensor {name}: dtype {} (points are F32 or F64)",
+                        t.data.dtype_name()
+                    ),
+                ));
+            }
+            let shape = &t.shape;
             if shape.len() != 2 || shape[1] != 3 || shape[0] == 0 {
                 return Err(Error::shape(
                     format!("{origin}: {name}"),
@@ -205,15 +216,16 @@ impl<T: Real> MeshPoints<T> {
                 limits.max_triangles,
                 shape[0] as u64,
             )?;
+            let v = t.data.to_f64();
             let pts: Vec<Vec3<f64>> = v.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect();
             crate::base::geometry::check_points(&format!("{origin}: {name}"), &pts)?;
             Ok(pts)
         };
-        let find = |n: &str| arrays.iter().find(|(name, _, _)| name == n);
-        let (init, crop) = match (find(&Name::InitPoints.to_string()), find(&Name::CropPoints.to_string())) {
-            (Some(i), Some(c)) => (to_points(&i.0, &i.1, &i.2)?, to_points(&c.0, &c.1, &c.2)?),
-            _ if arrays.len() == 1 => {
-                let p = to_points(&arrays[0].0, &arrays[0].1, &arrays[0].2)?;
+        let find = |n: Name| tensors.iter().find(|t| t.name == n.to_string());
+        let (init, crop) = match (find(Name::InitPoints), find(Name::CropPoints)) {
+            (Some(i), Some(c)) => (to_points(i)?, to_points(c)?),
+            _ if tensors.len() == 1 => {
+                let p = to_points(&tensors[0])?;
                 (p.clone(), p)
             }
             _ => {
