@@ -21,6 +21,8 @@ under exactly the Rust names (``docs/dumps.md``).
 """
 
 import json
+import os
+import sys
 from collections import OrderedDict
 
 import numpy as np
@@ -388,8 +390,19 @@ def run_reference(case, rust_dump_path, dtype=torch.float32, device="cpu", pertu
 
     nets = {}
     for stage in ("coarse", "refiner"):
-        net = FocalPoseNet(case.get("width_divisor", 1))
         src = case[stage]
+        if case.get("arch", "resnet50") == "resnet18":
+            # the trained small networks (golden/train/model.py layout)
+            sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "train"))
+            from model import FocalPoseNet as BasicNet
+            net = BasicNet(case.get("width_divisor", 1))
+            from safetensors.torch import load_file as load_st
+            sd = load_st(src)
+            missing, extra = net.load_state_dict(sd, strict=False)
+            assert not extra and all(k.endswith("num_batches_tracked") for k in missing), (missing, extra)
+            nets[stage] = net.to(device=device, dtype=dtype).eval()
+            continue
+        net = FocalPoseNet(case.get("width_divisor", 1))
         if isinstance(src, int):
             load_state_dict(net, transform_heads(generate_state_dict(net, src), case.get("weights", "tempered")))
         else:

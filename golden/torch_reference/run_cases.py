@@ -113,10 +113,14 @@ def rust_run(binp, c, f64):
            "--box", ",".join(repr(float(x)) for x in c["box"]),
            "--K", ",".join(repr(float(x)) for x in c["K"]),
            "--profile", c["profile"], "--dataset", c["dataset"], "--iterations", str(c["iterations"]),
-           "--coarse", weights_path(c["coarse"], c["width_divisor"], c.get("weights", "tempered")),
-           "--refiner", weights_path(c["refiner"], c["width_divisor"], c.get("weights", "tempered")),
-           "--arch", "resnet50", "--width-divisor", str(c["width_divisor"]),
            "--dump", out, "--dump-level", "full", "--force"]
+    if c.get("weights") == "trained":
+        # the embedded trained networks (golden/train), at their input size
+        cmd += ["--trained"]
+    else:
+        cmd += ["--coarse", weights_path(c["coarse"], c["width_divisor"], c.get("weights", "tempered")),
+                "--refiner", weights_path(c["refiner"], c["width_divisor"], c.get("weights", "tempered")),
+                "--arch", "resnet50", "--width-divisor", str(c["width_divisor"])]
     if f64:
         cmd.append("--f64")
     subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
@@ -124,9 +128,10 @@ def rust_run(binp, c, f64):
 
 
 def torch_case(c):
+    w = {s: (os.path.join(ROOT, c[s]) if isinstance(c[s], str) else c[s]) for s in ("coarse", "refiner")}
     return dict(image=os.path.join(ROOT, c["image"]), mesh=os.path.join(ROOT, c["mesh"]), box=c["box"], K=c["K"],
-                coarse=c["coarse"], refiner=c["refiner"], width_divisor=c["width_divisor"],
-                weights=c.get("weights", "tempered"))
+                width_divisor=c["width_divisor"], weights=c.get("weights", "tempered"),
+                arch=c.get("arch", "resnet50"), **w)
 
 
 def keep_committed(c):

@@ -52,6 +52,13 @@ pub fn run(args: DemoArgs) -> Result<i32> {
         o["translation_rel"].as_f64().unwrap_or(f64::NAN),
         o["focal_rel"].as_f64().unwrap_or(f64::NAN)
     );
+    let t = &summary["network_trained"]["final"];
+    println!(
+        "trained networks (ResNet-18/4, 120x160, trained on synthetic scenes of this chair): rotation error {:.2} deg, translation error {:.3}, focal error {:.3}",
+        t["rotation_rad"].as_f64().unwrap_or(f64::NAN).to_degrees(),
+        t["translation_rel"].as_f64().unwrap_or(f64::NAN),
+        t["focal_rel"].as_f64().unwrap_or(f64::NAN)
+    );
     println!(
         "network predictor (UNTRAINED seeded weights: a numeric reference, not an estimate): final f = {:.4} px",
         n["final_f"].as_f64().unwrap_or(f64::NAN)
@@ -65,6 +72,6 @@ pub fn run(args: DemoArgs) -> Result<i32> {
             "within tolerance, not bitwise"
         }
     );
-    println!("files: oracle_dump.safetensors network_dump.safetensors overlay_oracle.png overlay_network.png summary.json");
+    println!("files: oracle_dump.safetensors trained_dump.safetensors network_dump.safetensors overlay_oracle.png overlay_trained.png overlay_network.png summary.json");
     Ok(if ok { 0 } else { 1 })
 }

@@ -51,11 +51,12 @@ pub struct EvalArgs {
     /// Score this predictions file (JSON lines) instead of running.
     #[arg(long, conflicts_with_all = ["predictor", "profile", "net_size", "iterations", "coarse", "refiner", "sigma", "seed"])]
     pub predictions: Option<PathBuf>,
-    /// Coarse network weights (with --predictor network).
-    #[arg(long)]
+    /// Coarse network weights (with --predictor network; without
+    /// --coarse/--refiner it runs the embedded trained networks, issue 16).
+    #[arg(long, requires = "refiner")]
     pub coarse: Option<PathBuf>,
     /// Refiner network weights (with --predictor network).
-    #[arg(long)]
+    #[arg(long, requires = "coarse")]
     pub refiner: Option<PathBuf>,
     /// Network layout of the weights.
     #[arg(long, value_enum, default_value = "resnet50")]
@@ -89,10 +90,14 @@ pub struct EvalArgs {
     #[arg(long, num_args = 1.., conflicts_with_all = ["demo", "pix3d", "cars", "predictions", "shard"])]
     pub merge: Vec<PathBuf>,
     /// Embedded default (also when no dataset is given, with 8 images): a
-    /// synthetic dataset of N images of the demo chair, written under
-    /// OUT/demo_dataset.
+    /// synthetic dataset of N images of the demo chair drawn from the SPEC
+    /// 8 distributions with --demo-seed, written under OUT/demo_dataset.
     #[arg(long, conflicts_with_all = ["pix3d", "cars"], value_parser = clap::value_parser!(u64).range(1..))]
     pub demo: Option<u64>,
+    /// Seed of the demo dataset (default 1000: held out, the trained
+    /// networks were trained on seeds 1 and 2).
+    #[arg(long, default_value_t = DEFAULT_DEMO_SEED, conflicts_with_all = ["pix3d", "cars", "merge"])]
+    pub demo_seed: u64,
     /// Write SVG plots into OUT/plots.
     #[arg(long)]
     pub plots: bool,
@@ -108,6 +113,9 @@ pub struct EvalArgs {
     #[arg(long)]
     pub force: bool,
 }
+
+/// Seed of the demo dataset: never used to train the embedded networks.
+pub const DEFAULT_DEMO_SEED: u64 = 1000;
 
 /// Images of the embedded default (no dataset given).
 pub const DEFAULT_DEMO_IMAGES: u64 = 8;
@@ -128,9 +136,9 @@ fn demo_count(a: &EvalArgs) -> Result<Option<usize>> {
 
 /// The demo dataset of `n` images, written under `out` (the temporary
 /// output folder).
-fn load_demo(out: &std::path::Path, n: usize) -> Result<(Dataset, MeshLocator, DsKind)> {
+fn load_demo(out: &std::path::Path, n: usize, seed: u64) -> Result<(Dataset, MeshLocator, DsKind)> {
     let root = out.join("demo_dataset");
-    let json = crate::synth::writer::write_demo_dataset(&root, n)?;
+    let json = crate::synth::writer::write_sampled_demo_dataset(&root, n, seed)?;
     let ds = pix3d::load(&root, &json, &[], None)?;
     Ok((ds, MeshLocator::Pix3d, DsKind::Pix3d))
 }
@@ -204,6 +212,10 @@ fn run_config(a: &EvalArgs, kind: DsKind) -> Result<Config> {
     };
     if let Some(n) = a.iterations {
         config.n_refiner = n;
+    }
+    if a.predictor == PredictorKind::Network && a.coarse.is_none() && a.net_size.is_none() {
+        // The embedded trained networks run at the size they were trained at.
+        (config.net_h, config.net_w) = crate::pipeline::trained::NET_SIZE;
     }
     if let Some(s) = &a.net_size {
         let (h, w) = s
@@ -287,12 +299,6 @@ fn inputs(a: &EvalArgs) -> Vec<&std::path::Path> {
 fn check_args(a: &EvalArgs) -> Result<Option<(usize, usize)>> {
     if a.predictions.is_none() && a.merge.is_empty() {
         run_config(a, DsKind::Pix3d)?;
-        if a.predictor == PredictorKind::Network && (a.coarse.is_none() || a.refiner.is_none()) {
-            return Err(Error::invalid(
-                "--predictor network",
-                "needs --coarse and --refiner weights",
-            ));
-        }
     }
     if let Some(p) = &a.predictions {
         crate::io::fs::check_input_file("--predictions", p)?;
@@ -314,7 +320,7 @@ pub fn run(a: EvalArgs) -> Result<i32> {
     let (out, (ds, loc, kind)) = match demo_count(&a)? {
         Some(n) => {
             let out = prepare()?;
-            let d = load_demo(out.path(), n)?;
+            let d = load_demo(out.path(), n, a.demo_seed)?;
             (out, d)
         }
         None => {

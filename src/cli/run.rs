@@ -112,6 +112,12 @@ pub struct RunArgs {
     /// Refiner network weights (.safetensors or checkpoint.pth.tar).
     #[arg(long, requires = "coarse")]
     pub refiner: Option<PathBuf>,
+    /// Run the embedded trained networks (issue 16: ResNet-18 at 1/4
+    /// width, 120 x 160 input, trained on synthetic scenes of the demo
+    /// chair only; profile release with mesh-vertices points by default,
+    /// as they were trained).
+    #[arg(long, conflicts_with_all = ["coarse", "refiner", "replay", "oracle_pose"])]
+    pub trained: bool,
     /// Network layout of the weights.
     #[arg(long, value_enum, default_value = "resnet50")]
     pub arch: Arch,
@@ -870,11 +876,14 @@ fn run_typed<T: Real + IntoDumpData>(args: &RunArgs, prep: Prepared) -> Result<i
         )
     } else if let Some(src) = replay {
         (PredictorChoice::Replay(Arc::new(src.dump)), None)
+    } else if args.trained {
+        (PredictorChoice::trained()?, None)
     } else {
         let (Some(c), Some(r)) = (&args.coarse, &args.refiner) else {
             return Err(Error::invalid(
                 "predictor",
-                "give --coarse and --refiner weights, --oracle-pose with --oracle-K, or --replay",
+                "give --coarse and --refiner weights, --trained, --oracle-pose with --oracle-K, \
+                 or --replay",
             ));
         };
         (
@@ -1064,10 +1073,20 @@ fn prepare(args: &RunArgs) -> Result<Prepared> {
     let (mut cfg, dtype_f64) = match &replay {
         Some(src) => (src.config.clone(), src.dtype_f64),
         None => {
+            let default_profile = if args.trained {
+                ProfileArg::Release
+            } else {
+                ProfileArg::Paper
+            };
             let mut cfg = Config::new(
-                args.profile.unwrap_or(ProfileArg::Paper).into(),
+                args.profile.unwrap_or(default_profile).into(),
                 args.dataset.unwrap_or(DatasetArg::Pix3d).into(),
             );
+            if args.trained {
+                // What the embedded networks were trained with.
+                (cfg.net_h, cfg.net_w) = crate::pipeline::trained::NET_SIZE;
+                cfg.mesh_points = crate::base::config::MeshPointsSource::MeshVertices;
+            }
             if let Some(m) = args.mesh_points {
                 cfg.mesh_points = match m {
                     MeshPointsArg::MeshVertices => {

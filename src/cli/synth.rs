@@ -39,6 +39,43 @@ pub struct SynthArgs {
     /// else white) and is not copied; one warning names the file.
     #[arg(long)]
     pub texture_fallback: bool,
+    /// Write network training inputs instead of a dataset (issue 16,
+    /// `synth::training`): one coarse and one refiner sample per scene,
+    /// as safetensors shards `coarse_NNNN` / `refiner_NNNN` under --out.
+    /// Takes exactly one --mesh (default: the demo chair).
+    #[arg(long, conflicts_with = "shard")]
+    pub network_inputs: bool,
+    /// Network input size HxW of --network-inputs.
+    #[arg(long, default_value = "120x160", requires = "network_inputs")]
+    pub net_size: String,
+    /// Refiner noise scales of --network-inputs: scene i's SPEC 8 refiner
+    /// noise is multiplied by the (i mod count)-th.
+    #[arg(long, value_delimiter = ',', default_values_t = crate::synth::training::DEFAULT_NOISE_SCALES, requires = "network_inputs")]
+    pub noise_scales: Vec<f64>,
+    /// Scenes per shard file of --network-inputs.
+    #[arg(long, default_value_t = 500, requires = "network_inputs",
+          value_parser = clap::value_parser!(u64).range(1..))]
+    pub shard_size: u64,
+}
+
+/// The loop configuration of `--network-inputs`: the release profile's
+/// Pix3D configuration at `--net-size`, with the mesh's own vertices as
+/// points (what `eval --demo` runs).
+fn training_config(a: &SynthArgs) -> Result<crate::base::config::Config> {
+    let (h, w) = a
+        .net_size
+        .split_once('x')
+        .and_then(|(h, w)| Some((h.parse().ok()?, w.parse().ok()?)))
+        .filter(|&(h, w): &(usize, usize)| h > 0 && w > 0)
+        .ok_or_else(|| Error::invalid("--net-size", format!("'{}' (expected HxW)", a.net_size)))?;
+    let l = crate::base::limits::Limits::global();
+    crate::base::limits::Limits::check("--net-size pixels", l.max_net_pixels, (h * w) as u64)?;
+    Ok(crate::base::config::Config {
+        mesh_points: crate::base::config::MeshPointsSource::MeshVertices,
+        net_h: h,
+        net_w: w,
+        ..crate::base::config::Config::release(crate::base::config::DatasetKind::Pix3d)
+    })
 }
 
 fn parse_mesh(s: &str, i: usize) -> Result<SynthMesh> {
@@ -111,6 +148,32 @@ pub fn run(a: SynthArgs) -> Result<i32> {
         texture_fallback_to_kd: a.texture_fallback,
         ..crate::io::mesh::LoadOptions::default()
     };
+    if a.network_inputs {
+        if meshes.len() != 1 {
+            return Err(Error::invalid(
+                "--network-inputs",
+                format!("takes one --mesh, got {}", meshes.len()),
+            ));
+        }
+        let config = training_config(&a)?;
+        let files = crate::synth::training::write_training_inputs(
+            &meshes[0],
+            &config,
+            a.n as usize,
+            a.seed,
+            &a.noise_scales,
+            a.shard_size as usize,
+            out.path(),
+            &opts,
+        )?;
+        out.commit()?;
+        println!(
+            "wrote {} training shards under {}",
+            files.len(),
+            a.out.display()
+        );
+        return Ok(0);
+    }
     let scenes = sample_scenes(&meshes, a.n as usize, a.seed, shard, &opts)?;
     if scenes.is_empty() {
         eprintln!("shard has no scenes");

@@ -116,6 +116,13 @@ impl<T: Real> PredictorChoice<T> {
         Ok(PredictorChoice::Noisy { sigma, seed })
     }
 
+    /// The embedded trained networks ([`crate::pipeline::trained`]; run
+    /// them at [`crate::pipeline::trained::NET_SIZE`]).
+    pub fn trained() -> Result<Self> {
+        let (coarse, refiner) = crate::pipeline::trained::networks()?;
+        Ok(PredictorChoice::Network { coarse, refiner })
+    }
+
     /// The networks of `cfg` from two weights files.
     pub fn network(cfg: &ResNetConfig, coarse: &Path, refiner: &Path) -> Result<Self> {
         Ok(PredictorChoice::Network {
@@ -126,7 +133,8 @@ impl<T: Real> PredictorChoice<T> {
 
     /// The choice a user named: `kind`, with the noise parameters and the
     /// weights it needs (`weights` = coarse and refiner files, required for
-    /// [`PredictorKind::Network`]; `cfg` their layout).
+    /// [`PredictorKind::Network`], the embedded trained networks when
+    /// `None`; `cfg` their layout).
     pub fn from_kind(
         kind: PredictorKind,
         sigma: f64,
@@ -137,15 +145,10 @@ impl<T: Real> PredictorChoice<T> {
         match kind {
             PredictorKind::Oracle => Ok(PredictorChoice::Oracle),
             PredictorKind::Noisy => Self::noisy(sigma, seed),
-            PredictorKind::Network => {
-                let (c, r) = weights.ok_or_else(|| {
-                    Error::invalid(
-                        "--predictor network",
-                        "needs --coarse and --refiner weights",
-                    )
-                })?;
-                Self::network(cfg, c, r)
-            }
+            PredictorKind::Network => match weights {
+                Some((c, r)) => Self::network(cfg, c, r),
+                None => Self::trained(),
+            },
         }
     }
 

@@ -19,6 +19,7 @@ mod points;
 mod predictors;
 mod results;
 mod run;
+pub mod trained;
 
 pub use crate::dump::names::DumpLevel;
 pub use points::MeshPoints;
@@ -27,5 +28,6 @@ pub use predictors::{
 };
 pub use results::{IterationRecord, RunResult};
 pub use run::{
-    cpu_features, Observation, Pipeline, RunFailure, RunGeometry, StageKind, Step, SAMPLING_RATIO,
+    cpu_features, NetworkInput, Observation, Pipeline, RunFailure, RunGeometry, StageKind, Step,
+    SAMPLING_RATIO,
 };

@@ -213,6 +213,34 @@ struct CropStage<T> {
     crop: Tensor<T>,
 }
 
+/// The network input of one iteration ([`Pipeline::network_input`]).
+pub struct NetworkInput<T> {
+    /// The iteration's crop and render boxes.
+    pub crop_box: CropBox<T>,
+    /// `K_crop` of the input K.
+    pub k_crop: Intrinsics<T>,
+    /// `3 x H_net x W_net` crop of the observation.
+    pub crop: Tensor<T>,
+    /// The render at `K_crop`.
+    pub render: crate::stages::render::RenderOutput,
+    /// `1 x 6 x H_net x W_net`: crop RGB then render RGB.
+    pub input: Tensor<T>,
+}
+
+/// The `1 x 6 x H x W` network input: the crop's 3 planes, then the
+/// render's colour as `u8 / 255` planes (docs/spec.md 3).
+fn stack_input<T: Real>(
+    crop: &Tensor<T>,
+    render: &crate::stages::render::RenderOutput,
+) -> Result<Tensor<T>> {
+    let (h, w) = (render.height, render.width);
+    let render_chw = render.rgb_chw::<T>();
+    let mut input = Vec::with_capacity(6 * h * w);
+    input.extend_from_slice(crop.data());
+    input.extend_from_slice(render_chw.data());
+    Tensor::from_vec(&[1, 6, h, w], input)
+}
+
 /// A configured render-and-compare run over one mesh.
 pub struct Pipeline<T> {
     /// Configuration, crop points and image size.
@@ -449,6 +477,29 @@ impl<T: Real + IntoDumpData> Pipeline<T> {
         })
     }
 
+    /// The network input of one iteration at `(k_in, pose)` (docs/spec.md
+    /// 4.2-4.4), exactly as the loop builds it: crop box, `K_crop`, the
+    /// roi_align crop of the observation, the render at `K_crop` and their
+    /// `1 x 6 x H x W` stack. Used to write training inputs
+    /// ([`crate::synth::training`]).
+    pub fn network_input(
+        &self,
+        obs: &Observation<T>,
+        k_in: &Intrinsics<T>,
+        pose: &Pose<T>,
+    ) -> Result<NetworkInput<T>> {
+        let c = self.crop_stage(obs, k_in, pose)?;
+        let render = self.render_stage(&c.k_crop, pose)?;
+        let input = stack_input(&c.crop, &render)?;
+        Ok(NetworkInput {
+            crop_box: c.crop_box,
+            k_crop: c.k_crop,
+            crop: c.crop,
+            render,
+            input,
+        })
+    }
+
     /// Crop (docs/spec.md 4.2-4.3) for `(k_in, pose)`.
     fn crop_stage(
         &self,
@@ -523,12 +574,7 @@ impl<T: Real + IntoDumpData> Pipeline<T> {
         let render = self
             .render_stage(&c.k_crop, &pose)
             .map_err(|e| (Step::Render, e))?;
-        let render_chw = render.rgb_chw::<T>();
-        let mut input = Vec::with_capacity(6 * net_h * net_w);
-        input.extend_from_slice(c.crop.data());
-        input.extend_from_slice(render_chw.data());
-        let net_input =
-            Tensor::from_vec(&[1, 6, net_h, net_w], input).map_err(|e| (Step::Render, e))?;
+        let net_input = stack_input(&c.crop, &render).map_err(|e| (Step::Render, e))?;
         if self.dump_level >= DumpLevel::Images {
             d.push(&iter_name(index, IterTensor::Crop), c.crop.shape(), || {
                 c.crop.data().to_vec()

@@ -1,9 +1,11 @@
 //! The embedded demo (`focalpose demo`): a committed textured mesh, an
 //! observation rendered at a known pose and focal length, and two runs of
 //! the release profile: the oracle predictor (converges to the ground truth
-//! in one iteration) and the network predictor with deterministic seeded,
-//! untrained weights (a numeric reference, not an estimate). The network
-//! run's dump is checked against the committed golden dump
+//! in one iteration), the embedded trained networks
+//! ([`crate::pipeline::trained`], an estimate), and the network predictor
+//! with deterministic seeded, untrained weights (a numeric reference, not
+//! an estimate: the stress case). The untrained network run's dump is
+//! checked against the committed golden dump
 //! `golden/demo/network_dump.safetensors`.
 
 use std::path::{Path, PathBuf};
@@ -262,6 +264,24 @@ pub fn network_run(case: &DemoCase, level: DumpLevel) -> Result<RunResult<f32>> 
     pipe.run(&obs, &mut pred)
 }
 
+/// Run the embedded trained networks ([`crate::pipeline::trained`]) on the
+/// demo in f32: the release profile at their 120 x 160 input, 1 coarse +
+/// the profile's 15 refiner iterations.
+pub fn trained_run(case: &DemoCase, level: DumpLevel) -> Result<RunResult<f32>> {
+    let (coarse, refiner) = crate::pipeline::trained::networks::<f32>()?;
+    let mut cfg = case.config.clone();
+    (cfg.net_h, cfg.net_w) = crate::pipeline::trained::NET_SIZE;
+    let mut pipe = Pipeline::<f32>::new(
+        cfg,
+        case.renderer.clone(),
+        (case.picture.height, case.picture.width),
+    )?;
+    pipe.dump_level = level;
+    let obs = observation::<f32>(case);
+    let mut pred = NetworkPredictor { coarse, refiner };
+    pipe.run(&obs, &mut pred)
+}
+
 /// Run the oracle predictor of the demo.
 pub fn oracle_run<T: Real + crate::dump::IntoDumpData>(
     case: &DemoCase,
@@ -359,6 +379,24 @@ pub fn run_demo(out_dir: &Path) -> Result<(Value, bool)> {
     net.dump.write(&out_dir.join("network_dump.safetensors"))?;
     overlay_panel(&case, &net.pose.cast(), &net.k.cast())?
         .save_png(&out_dir.join("overlay_network.png"))?;
+    let trained = trained_run(&case, DumpLevel::Images)?;
+    trained
+        .dump
+        .write(&out_dir.join("trained_dump.safetensors"))?;
+    overlay_panel(&case, &trained.pose.cast(), &trained.k.cast())?
+        .save_png(&out_dir.join("overlay_trained.png"))?;
+    let trained_iters: Vec<Value> = trained
+        .iterations
+        .iter()
+        .map(|it| {
+            errors_json(simple_errors(
+                &it.pose_out,
+                &it.k_out,
+                &case.gt_pose,
+                &case.gt_k,
+            ))
+        })
+        .collect();
     let geometry_only = network_run(&case, DumpLevel::Geometry)?;
     let (bitwise, report) = verify_against_golden(&geometry_only.dump)?;
     let ok = report.passed();
@@ -374,6 +412,13 @@ pub fn run_demo(out_dir: &Path) -> Result<(Value, bool)> {
         "oracle": {
             "iterations": oracle_iters,
             "final": errors_json(simple_errors(&oracle.pose, &oracle.k, &case.gt_pose, &case.gt_k)),
+        },
+        "network_trained": {
+            "note": "the embedded trained networks (ResNet-18 at 1/4 width, 120 x 160 input, \
+                     trained on synthetic scenes of this chair: golden/train)",
+            "iterations": trained_iters,
+            "final_f": trained.k.fx,
+            "final": errors_json(simple_errors(&trained.pose, &trained.k, &case.gt_pose, &case.gt_k)),
         },
         "network_untrained": {
             "note": "seeded untrained weights: a numeric reference, not an estimate",

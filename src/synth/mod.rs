@@ -4,4 +4,5 @@
 pub mod demo;
 pub mod overlay;
 pub mod samplers;
+pub mod training;
 pub mod writer;

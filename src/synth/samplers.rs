@@ -182,13 +182,26 @@ pub fn refiner_noise(
     tco: &Pose<f64>,
     k: &Intrinsics<f64>,
 ) -> Result<(Pose<f64>, Intrinsics<f64>)> {
+    refiner_noise_scaled(rng, tco, k, 1.0)
+}
+
+/// [`refiner_noise`] with every standard deviation multiplied by `scale`
+/// (1 is SPEC 8; the training writer also uses 2, so that the refiner
+/// learns to correct the coarse network's larger errors).
+pub fn refiner_noise_scaled(
+    rng: &mut Rng,
+    tco: &Pose<f64>,
+    k: &Intrinsics<f64>,
+    scale: f64,
+) -> Result<(Pose<f64>, Intrinsics<f64>)> {
     crate::base::error::ensure_finite("refiner_noise K", &[k.fx, k.fy, k.cx, k.cy])?;
+    crate::base::error::ensure_finite("refiner_noise scale", &[scale])?;
     let deg = std::f64::consts::PI / 180.0;
-    let e: Vec<f64> = (0..3).map(|_| 15.0 * deg * rng.normal()).collect();
+    let e: Vec<f64> = (0..3).map(|_| scale * 15.0 * deg * rng.normal()).collect();
     let rn = euler_sxyz(e[0], e[1], e[2]);
     let std_t = [0.01, 0.01, 0.05];
-    let dt: Vec<f64> = std_t.iter().map(|s| s * rng.normal()).collect();
-    let df = 0.15 * k.fx * rng.normal();
+    let dt: Vec<f64> = std_t.iter().map(|s| scale * s * rng.normal()).collect();
+    let df = scale * 0.15 * k.fx * rng.normal();
     let pose = Pose {
         r: mat_mul(&tco.r, &rn),
         t: [tco.t[0] + dt[0], tco.t[1] + dt[1], tco.t[2] + dt[2]],

@@ -138,6 +138,54 @@ fn copy_mesh_files(m: &SynthMesh, dest: &Path, opts: &LoadOptions) -> Result<()>
     Ok(())
 }
 
+/// Render one scene as the dataset stores it (module doc): the object
+/// over the checker background, offset (0.5, 0.5). Returns the `H x W x 3`
+/// RGB bytes, the mask's inclusive box `[x1, y1, x2, y2]` and the render.
+/// Error (named `label`): the object is not visible.
+pub fn compose_scene(
+    renderer: &Renderer,
+    s: &Scene,
+    label: &str,
+) -> Result<(Vec<u8>, [usize; 4], crate::stages::render::RenderOutput)> {
+    let (h, w) = s.image_hw;
+    let rend = renderer.render(&RenderParams {
+        height: h,
+        width: w,
+        k: s.k,
+        pose: s.pose,
+        offset: [0.5, 0.5],
+        supersample: 1,
+    })?;
+    let mut rgb = vec![0u8; 3 * h * w];
+    let (mut x1, mut y1, mut x2, mut y2) = (usize::MAX, usize::MAX, 0, 0);
+    for r in 0..h {
+        for c in 0..w {
+            let j = r * w + c;
+            if rend.mask[j] {
+                rgb[3 * j..3 * j + 3].copy_from_slice(&rend.rgb[3 * j..3 * j + 3]);
+                x1 = x1.min(c);
+                y1 = y1.min(r);
+                x2 = x2.max(c);
+                y2 = y2.max(r);
+            } else {
+                let g: u8 = if ((r / 32) + (c / 32)) % 2 == 0 {
+                    160
+                } else {
+                    110
+                };
+                rgb[3 * j..3 * j + 3].copy_from_slice(&[g, g + 8, g + 20]);
+            }
+        }
+    }
+    if x1 == usize::MAX {
+        return Err(Error::invalid(
+            label,
+            "the object is not visible in the image",
+        ));
+    }
+    Ok((rgb, [x1, y1, x2, y2], rend))
+}
+
 /// Render `scenes` of `meshes` into a Pix3D-format dataset at `out` (see
 /// the module doc); returns the `pix3d.json` path. Scenes render in
 /// parallel; files and JSON are identical for any thread count. Errors: an
@@ -191,42 +239,9 @@ pub fn write_pix3d_indexed(
             let m = meshes.get(s.mesh).ok_or_else(|| {
                 Error::invalid(format!("synth scene {i}"), format!("mesh index {}", s.mesh))
             })?;
+            let (rgb, [x1, y1, x2, y2], rend) =
+                compose_scene(&renderers[s.mesh], s, &format!("synth scene {i}"))?;
             let (h, w) = s.image_hw;
-            let rend = renderers[s.mesh].render(&RenderParams {
-                height: h,
-                width: w,
-                k: s.k,
-                pose: s.pose,
-                offset: [0.5, 0.5],
-                supersample: 1,
-            })?;
-            let mut rgb = vec![0u8; 3 * h * w];
-            let (mut x1, mut y1, mut x2, mut y2) = (usize::MAX, usize::MAX, 0, 0);
-            for r in 0..h {
-                for c in 0..w {
-                    let j = r * w + c;
-                    if rend.mask[j] {
-                        rgb[3 * j..3 * j + 3].copy_from_slice(&rend.rgb[3 * j..3 * j + 3]);
-                        x1 = x1.min(c);
-                        y1 = y1.min(r);
-                        x2 = x2.max(c);
-                        y2 = y2.max(r);
-                    } else {
-                        let g: u8 = if ((r / 32) + (c / 32)) % 2 == 0 {
-                            160
-                        } else {
-                            110
-                        };
-                        rgb[3 * j..3 * j + 3].copy_from_slice(&[g, g + 8, g + 20]);
-                    }
-                }
-            }
-            if x1 == usize::MAX {
-                return Err(Error::invalid(
-                    format!("synth scene {i}"),
-                    "the object is not visible in the image",
-                ));
-            }
             let img = format!("img/{}/{i:04}.png", m.category);
             let mask = format!("mask/{}/{i:04}.png", m.category);
             for d in [&img, &mask] {
@@ -271,6 +286,19 @@ pub fn write_demo_dataset(out: &Path, n: usize) -> Result<PathBuf> {
         name: "toy_chair".into(),
     }];
     write_pix3d(&meshes, &demo_scenes(n), out)
+}
+
+/// `n` seeded SPEC 8 scenes ([`sample_scenes`], seed `seed`) of the demo
+/// chair (class chair) at `out`: the dataset of `eval --demo`.
+pub fn write_sampled_demo_dataset(out: &Path, n: usize, seed: u64) -> Result<PathBuf> {
+    let meshes = [SynthMesh {
+        obj: crate::synth::demo::demo_mesh_path(),
+        category: "chair".into(),
+        name: "toy_chair".into(),
+    }];
+    let opts = LoadOptions::default();
+    let scenes = sample_scenes(&meshes, n, seed, None, &opts)?;
+    write_pix3d_indexed(&meshes, &scenes, out, &opts)
 }
 
 /// The SPEC 8 training kind of a Pix3D class (chair has its own distance

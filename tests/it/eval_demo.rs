@@ -313,14 +313,17 @@ fn cli_network_predictor_reports_failures_per_image() {
     );
     let f = std::fs::read_to_string(out.join("failures.csv")).unwrap();
     assert_eq!(f.lines().count(), 3, "{f}");
-    // Missing weights: bad input, exit 2.
+    // Half a pair of weights: bad input, exit 2, naming the other flag
+    // (no weights at all runs the embedded trained networks).
     let o = Command::new(crate::support::EXE)
         .args(["eval", "--quiet", "--demo", "1", "--predictor", "network"])
+        .arg("--coarse")
+        .arg(&w)
         .arg("--out")
         .arg(&out)
         .output()
         .unwrap();
     assert_eq!(o.status.code(), Some(2));
-    assert!(String::from_utf8_lossy(&o.stderr).contains("--coarse"));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--refiner"));
     let _ = std::fs::remove_dir_all(&out);
 }

@@ -37,3 +37,5 @@ mod synth_cli;
 mod torch_reference_e2e;
 mod torch_reference_perturbed;
 mod torch_reference_report;
+mod train_inputs;
+mod trained_network;

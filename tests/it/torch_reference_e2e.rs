@@ -129,6 +129,25 @@ fn every_case_is_listed_and_recorded() {
     }
 }
 
+/// The embedded trained networks (issue 16) on the demo observation, 1
+/// coarse + 15 refiner iterations: realistic update sizes.
+#[test]
+fn trained_demo() {
+    check_case("trained_demo");
+}
+
+/// The trained networks on held-out synthetic image 0 (seed 1000).
+#[test]
+fn trained_heldout_0() {
+    check_case("trained_heldout_0");
+}
+
+/// The trained networks on held-out synthetic image 1 (seed 1000).
+#[test]
+fn trained_heldout_1() {
+    check_case("trained_heldout_1");
+}
+
 #[test]
 fn paper_pix3d_blob() {
     check_case("paper_pix3d_blob");

@@ -106,6 +106,11 @@ pub fn run_case<T: Real + IntoDumpData>(c: &Value, level: DumpLevel) -> Dump {
     // The torch references take the mesh's vertex list (tobj order).
     cfg.mesh_points = focalpose::config::MeshPointsSource::MeshVertices;
     cfg.n_refiner = c["iterations"].as_u64().unwrap() as usize;
+    // The embedded trained networks (issue 16) run at their training size.
+    let trained = c["weights"].as_str() == Some("trained");
+    if trained {
+        (cfg.net_h, cfg.net_w) = focalpose::pipeline::trained::NET_SIZE;
+    }
     let mesh = Mesh::load_obj(
         &root().join(c["mesh"].as_str().unwrap()),
         &LoadOptions::default(),
@@ -123,6 +128,11 @@ pub fn run_case<T: Real + IntoDumpData>(c: &Value, level: DumpLevel) -> Dump {
         bbox: BBox::new(b[0], b[1], b[2], b[3]).cast(),
         k: Intrinsics::new(k[0], k[1], k[2], k[3]).cast(),
     };
+    if trained {
+        let (coarse, refiner) = focalpose::pipeline::trained::networks::<T>().expect("trained");
+        let mut pred = NetworkPredictor { coarse, refiner };
+        return pipe.run(&obs, &mut pred).expect("run").dump;
+    }
     let wd = c["width_divisor"].as_u64().unwrap() as usize;
     let net_cfg = ResNetConfig::resnet50().scaled(wd);
     let demo = c["weights"].as_str() == Some("demo");

@@ -1,0 +1,46 @@
+//! The trained small networks (issue 16): a coarse and a refiner FocalPose
+//! network, ResNet-18 at 1/4 width, 120 x 160 input, trained on CPU by
+//! `golden/train/train.py` on synthetic SPEC 8 scenes of the demo chair
+//! (`focalpose synth --network-inputs`, seeds 1 and 2; held out: seed
+//! 1000 and up). The weights (f32 safetensors, `golden/train/weights/`) are
+//! embedded in the binary, so an installed `focalpose` runs them anywhere.
+//! They are what `--predictor network` runs when no weights are given.
+//!
+//! An estimator for the demo chair's distribution only: not the released
+//! checkpoints, and not an oracle for them.
+
+use std::sync::Arc;
+
+use crate::io::checkpoint::StateDict;
+use crate::stages::network::{FocalPoseNet, ResNetConfig};
+use crate::{Real, Result};
+
+/// The coarse network's weights (`golden/train/weights/coarse.safetensors`).
+pub const COARSE: &[u8] = include_bytes!("../../golden/train/weights/coarse.safetensors");
+/// The refiner network's weights (`golden/train/weights/refiner.safetensors`).
+pub const REFINER: &[u8] = include_bytes!("../../golden/train/weights/refiner.safetensors");
+/// Width divisor of the trained layout.
+pub const WIDTH_DIVISOR: usize = 4;
+/// Network input size `(H, W)` they were trained at.
+pub const NET_SIZE: (usize, usize) = (120, 160);
+
+/// The trained layout: ResNet-18, 1/4 width.
+pub fn layout() -> ResNetConfig {
+    ResNetConfig::resnet18().scaled(WIDTH_DIVISOR)
+}
+
+/// A shared network.
+pub type Net<T> = Arc<FocalPoseNet<T>>;
+
+/// The trained coarse and refiner networks.
+pub fn networks<T: Real>() -> Result<(Net<T>, Net<T>)> {
+    let cfg = layout();
+    let load = |bytes: &[u8], name: &str| -> Result<Net<T>> {
+        let sd = StateDict::from_bytes(bytes, name)?;
+        Ok(Arc::new(FocalPoseNet::from_state_dict(&cfg, &sd)?))
+    };
+    Ok((
+        load(COARSE, "embedded golden/train/weights/coarse.safetensors")?,
+        load(REFINER, "embedded golden/train/weights/refiner.safetensors")?,
+    ))
+}

@@ -1,0 +1,308 @@
+//! Network training inputs (issue 16; SPEC 8 distributions, docs/spec.md
+//! 4.2-4.4 for the inputs): seeded scenes of one mesh, each giving one
+//! coarse and one refiner sample, built by the loop's own crop and render
+//! ([`Pipeline::network_input`]), so that a network trained on them sees at
+//! inference exactly what it saw in training.
+//!
+//! Per scene `i` (the scenes of [`sample_scenes`] for `seed`):
+//! - the observation is rendered as the synthetic dataset stores it
+//!   ([`compose_scene`]: checker background, offset (0.5, 0.5)) and read as
+//!   `u8 / 255`; its box is the mask's inclusive box;
+//! - **coarse**: the box perturbed as the release perturbs detections
+//!   ([`perturb_box`]), `theta^0` from it ([`initial_theta`], the given K
+//!   the ground truth's);
+//! - **refiner**: `(TCO, K)` of the ground truth with the SPEC 8 refiner
+//!   noise, its standard deviations multiplied by `noise_scales[i mod
+//!   len]` (default `[1, 2]`: the refiner then also learns the coarse
+//!   network's larger errors; smaller scales teach it to stay put near the
+//!   truth); a draw whose crop fails (a focal at or below 0, the object
+//!   behind the camera) is redrawn from the same stream, up to 100 times.
+//!
+//! Noise stream of scene `i`: `Rng::new((seed + i 0x9E3779B97F4A7C15) ^
+//! 0xD1B54A32D192ED03)`, coarse draws first.
+//!
+//! Files, `shard_size` scenes each: `coarse_NNNN.safetensors` and
+//! `refiner_NNNN.safetensors`, with `input` (u8, `B x 6 x H x W`, the
+//! network input times 255 rounded to nearest: the render half is exact,
+//! the crop half quantised), `K_in`, `K_crop_in`, `K_gt` (f64 `B x 3 x 3`),
+//! `TCO_in`, `TCO_gt` (f64 `B x 4 x 4`), `scene` (u32 `B`, the scene
+//! index) and `points` (f64 `N x 3`, the crop points: the 2000-point subset
+//! of the mesh vertices the configuration takes); the metadata key
+//! `focalpose` holds a JSON object with `config` (the loop configuration),
+//! `seed`, `mesh` and `noise_scales`. Bytes are a pure function of the
+//! arguments, for any thread count.
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use rayon::prelude::*;
+
+use crate::base::config::Config;
+use crate::io::mesh::{LoadOptions, Mesh};
+use crate::io::safetensors::{serialize, Data, NamedTensor};
+use crate::pipeline::{MeshPoints, NetworkInput, Observation, Pipeline};
+use crate::stages::init::initial_theta;
+use crate::stages::render::Renderer;
+use crate::synth::samplers::{perturb_box, refiner_noise_scaled, Rng};
+use crate::synth::writer::{compose_scene, sample_scenes, Scene, SynthMesh};
+use crate::{BBox, Error, Intrinsics, Pose, Result, Tensor};
+
+/// One sample: the network input and its geometry.
+struct Sample {
+    input: Vec<u8>,
+    k_in: Intrinsics<f64>,
+    k_crop: Intrinsics<f64>,
+    tco_in: Pose<f64>,
+}
+
+/// Both samples of one scene.
+struct SceneSamples {
+    index: usize,
+    scene: Scene,
+    coarse: Sample,
+    refiner: Sample,
+}
+
+fn quantise(ni: &NetworkInput<f64>) -> Vec<u8> {
+    quantise_tensor(&ni.input)
+}
+
+fn sample(ni: NetworkInput<f64>, k_in: Intrinsics<f64>, tco_in: Pose<f64>) -> Sample {
+    Sample {
+        input: quantise(&ni),
+        k_in,
+        k_crop: ni.k_crop,
+        tco_in,
+    }
+}
+
+fn scene_samples(
+    pipe: &Pipeline<f64>,
+    renderer: &Renderer,
+    seed: u64,
+    noise_scales: &[f64],
+    index: usize,
+    scene: &Scene,
+) -> Result<SceneSamples> {
+    let label = format!("training scene {index}");
+    let (rgb, b, _) = compose_scene(renderer, scene, &label)?;
+    let (h, w) = scene.image_hw;
+    let image = crate::io::picture::hwc_u8_to_chw::<f64>(&rgb, h, w, 3);
+    let gt_box = BBox {
+        x1: b[0] as f64,
+        y1: b[1] as f64,
+        x2: b[2] as f64,
+        y2: b[3] as f64,
+    };
+    let obs = Observation {
+        image,
+        bbox: gt_box,
+        k: scene.k,
+    };
+    let mut rng = Rng::new(
+        seed.wrapping_add((index as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15))
+            ^ 0xD1B5_4A32_D192_ED03,
+    );
+    let cfg = &pipe.geometry.config;
+    let bx = perturb_box(&mut rng, &gt_box, (h, w))?;
+    let (pose0, k0) = initial_theta(cfg, &bx, &scene.k, (h, w), &pipe.init_points)?;
+    let coarse = sample(pipe.network_input(&obs, &k0, &pose0)?, k0, pose0);
+    let scale = noise_scales[index % noise_scales.len()];
+    let mut last = None;
+    for _ in 0..100 {
+        let (pose_n, k_n) = refiner_noise_scaled(&mut rng, &scene.pose, &scene.k, scale)?;
+        if !(k_n.fx > 0.0 && pose_n.t[2] > 0.0) {
+            continue;
+        }
+        match pipe.network_input(&obs, &k_n, &pose_n) {
+            Ok(ni) => {
+                return Ok(SceneSamples {
+                    index,
+                    scene: scene.clone(),
+                    coarse,
+                    refiner: sample(ni, k_n, pose_n),
+                })
+            }
+            Err(e) => last = Some(e),
+        }
+    }
+    Err(Error::invalid(
+        label,
+        format!(
+            "no valid refiner input in 100 draws (last error: {})",
+            last.map(|e| e.to_string())
+                .unwrap_or_else(|| "f <= 0 or z <= 0".into())
+        ),
+    ))
+}
+
+fn k_flat(k: &Intrinsics<f64>) -> [f64; 9] {
+    [k.fx, 0.0, k.cx, 0.0, k.fy, k.cy, 0.0, 0.0, 1.0]
+}
+
+fn pose_flat(p: &Pose<f64>) -> [f64; 16] {
+    let (r, t) = (p.r, p.t);
+    [
+        r[0][0], r[0][1], r[0][2], t[0], r[1][0], r[1][1], r[1][2], t[1], r[2][0], r[2][1],
+        r[2][2], t[2], 0.0, 0.0, 0.0, 1.0,
+    ]
+}
+
+fn shard_bytes(
+    samples: &[SceneSamples],
+    refiner: bool,
+    points: &[[f64; 3]],
+    net_hw: (usize, usize),
+    meta: &HashMap<String, String>,
+) -> Result<Vec<u8>> {
+    let b = samples.len();
+    fn pick(s: &SceneSamples, refiner: bool) -> &Sample {
+        if refiner {
+            &s.refiner
+        } else {
+            &s.coarse
+        }
+    }
+    let f64s = |f: &dyn Fn(&SceneSamples) -> Vec<f64>| -> Data {
+        Data::F64(samples.iter().flat_map(f).collect())
+    };
+    let t = |name: &str, shape: Vec<usize>, data: Data| NamedTensor {
+        name: name.into(),
+        shape,
+        data,
+    };
+    let tensors = vec![
+        t(
+            "input",
+            vec![b, 6, net_hw.0, net_hw.1],
+            Data::U8(
+                samples
+                    .iter()
+                    .flat_map(|s| pick(s, refiner).input.clone())
+                    .collect(),
+            ),
+        ),
+        t(
+            "K_in",
+            vec![b, 3, 3],
+            f64s(&|s| k_flat(&pick(s, refiner).k_in).to_vec()),
+        ),
+        t(
+            "K_crop_in",
+            vec![b, 3, 3],
+            f64s(&|s| k_flat(&pick(s, refiner).k_crop).to_vec()),
+        ),
+        t(
+            "K_gt",
+            vec![b, 3, 3],
+            f64s(&|s| k_flat(&s.scene.k).to_vec()),
+        ),
+        t(
+            "TCO_in",
+            vec![b, 4, 4],
+            f64s(&|s| pose_flat(&pick(s, refiner).tco_in).to_vec()),
+        ),
+        t(
+            "TCO_gt",
+            vec![b, 4, 4],
+            f64s(&|s| pose_flat(&s.scene.pose).to_vec()),
+        ),
+        t(
+            "scene",
+            vec![b],
+            Data::U32(samples.iter().map(|s| s.index as u32).collect()),
+        ),
+        t(
+            "points",
+            vec![points.len(), 3],
+            Data::F64(points.iter().flatten().copied().collect()),
+        ),
+    ];
+    serialize(&tensors, Some(meta.clone()))
+}
+
+/// The default refiner noise scales: SPEC 8 for even scenes, twice it for
+/// odd ones.
+pub const DEFAULT_NOISE_SCALES: [f64; 2] = [1.0, 2.0];
+
+/// Write `n` scenes of `mesh` (seed `seed`) as training shards under `out`
+/// (module doc), with the loop configuration `config` (its `net_h`,
+/// `net_w` set the input size); scene `i`'s refiner noise is scaled by
+/// `noise_scales[i mod len]`. Returns the files written, in order.
+#[allow(clippy::too_many_arguments)]
+pub fn write_training_inputs(
+    mesh: &SynthMesh,
+    config: &Config,
+    n: usize,
+    seed: u64,
+    noise_scales: &[f64],
+    shard_size: usize,
+    out: &Path,
+    opts: &LoadOptions,
+) -> Result<Vec<PathBuf>> {
+    if shard_size == 0 {
+        return Err(Error::invalid("training shard size", "0 (must be >= 1)"));
+    }
+    if noise_scales.is_empty() || noise_scales.iter().any(|s| !(s.is_finite() && *s > 0.0)) {
+        return Err(Error::invalid(
+            "refiner noise scales",
+            format!("{noise_scales:?} (need at least one, each finite and > 0)"),
+        ));
+    }
+    let loaded = Mesh::load_obj(&mesh.obj, opts)?;
+    let points = MeshPoints::<f64>::from_vertices(config, loaded.vertices())?;
+    let renderer = Arc::new(Renderer::new(Arc::new(loaded))?);
+    let scenes = sample_scenes(std::slice::from_ref(mesh), n, seed, None, opts)?;
+    let image_hw = scenes
+        .first()
+        .map(|(_, s)| s.image_hw)
+        .ok_or_else(|| Error::invalid("training inputs", "no scenes"))?;
+    let pipe = Pipeline::with_points(config.clone(), renderer.clone(), image_hw, points)?;
+    let crop_points: Vec<[f64; 3]> = pipe.geometry.crop_points.clone();
+    // One metadata key (a JSON object), so that the header bytes do not
+    // depend on a hash map's order.
+    let info = serde_json::json!({
+        "config": config,
+        "seed": seed,
+        "mesh": mesh.name,
+        "noise_scales": noise_scales,
+    });
+    let mut meta = HashMap::new();
+    meta.insert("focalpose".to_string(), info.to_string());
+    let mut files = Vec::new();
+    for (si, chunk) in scenes.chunks(shard_size).enumerate() {
+        crate::eval::outdir::check_interrupted("synth")?;
+        let samples: Vec<SceneSamples> = chunk
+            .par_iter()
+            .map(|(i, s)| scene_samples(&pipe, &renderer, seed, noise_scales, *i, s))
+            .collect::<Result<_>>()?;
+        for (stage, refiner) in [("coarse", false), ("refiner", true)] {
+            let bytes = shard_bytes(
+                &samples,
+                refiner,
+                &crop_points,
+                (config.net_h, config.net_w),
+                &meta,
+            )?;
+            let p = out.join(format!("{stage}_{si:04}.safetensors"));
+            crate::io::fs::write_atomic(&p, &bytes)?;
+            files.push(p);
+        }
+        eprintln!(
+            "training inputs: {} of {} scenes",
+            (si * shard_size + chunk.len()),
+            n
+        );
+    }
+    Ok(files)
+}
+
+/// Quantised network input of a tensor (exposed for tests): `x * 255`
+/// rounded, clamped to `[0, 255]`.
+pub fn quantise_tensor(t: &Tensor<f64>) -> Vec<u8> {
+    t.data()
+        .iter()
+        .map(|&x| libm::round(x.clamp(0.0, 1.0) * 255.0) as u8)
+        .collect()
+}

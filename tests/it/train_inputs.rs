@@ -1,0 +1,165 @@
+//! `synth --network-inputs` (issue 16): the training shards are a pure
+//! function of the arguments for any thread count; their scenes are the
+//! SPEC 8 scenes `synth` writes for the same seed; and each sample's render
+//! half is exactly what `focalpose render` draws at the recorded `K_crop_in`
+//! and `TCO_in` (the loop's render, docs/spec.md 4.4).
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use focalpose::dump::Dump;
+
+use crate::support::{root, EXE};
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("fp_train_inputs_{name}_{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+fn write(out: &Path, threads: &str) {
+    let o = Command::new(EXE)
+        .env("RAYON_NUM_THREADS", threads)
+        .env("XDG_CACHE_HOME", out.with_extension("cache"))
+        .args([
+            "synth",
+            "--network-inputs",
+            "--n",
+            "5",
+            "--seed",
+            "5",
+            "--shard-size",
+            "3",
+        ])
+        .args([
+            "--mesh",
+            "golden/meshes/toy_chair/chair.obj:chair:toy_chair",
+        ])
+        .arg("--out")
+        .arg(out)
+        .current_dir(root())
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+}
+
+fn f64s(d: &Dump, name: &str) -> Vec<f64> {
+    d.get_f64(name).unwrap_or_else(|e| panic!("{name}: {e}"))
+}
+
+#[test]
+fn shards_are_deterministic_and_match_the_renderer() {
+    let (a, b) = (tmp("a"), tmp("b"));
+    write(&a, "1");
+    write(&b, "2");
+    let names = ["coarse_0000", "coarse_0001", "refiner_0000", "refiner_0001"];
+    for n in names {
+        let (x, y) = (
+            std::fs::read(a.join(format!("{n}.safetensors"))).unwrap(),
+            std::fs::read(b.join(format!("{n}.safetensors"))).unwrap(),
+        );
+        assert!(x == y, "{n} differs between 1 and 2 threads");
+    }
+    // The scenes are those of `synth` with the same seed (its K is f).
+    let ds = tmp("ds");
+    let o = Command::new(EXE)
+        .args(["synth", "--n", "5", "--seed", "5"])
+        .args([
+            "--mesh",
+            "golden/meshes/toy_chair/chair.obj:chair:toy_chair",
+        ])
+        .arg("--out")
+        .arg(&ds)
+        .current_dir(root())
+        .output()
+        .unwrap();
+    assert!(o.status.success());
+    let pix3d: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(ds.join("pix3d.json")).unwrap()).unwrap();
+    let mut checked_render = 0;
+    for (stage, shard, first) in [
+        ("coarse", 0, 0),
+        ("coarse", 1, 3),
+        ("refiner", 0, 0),
+        ("refiner", 1, 3),
+    ] {
+        let d = Dump::read(&a.join(format!("{stage}_{shard:04}.safetensors"))).unwrap();
+        let input = d.get("input").unwrap();
+        let nb = input.shape[0];
+        assert_eq!(&input.shape[1..], &[6, 120, 160]);
+        let k_gt = f64s(&d, "K_gt");
+        let k_crop = f64s(&d, "K_crop_in");
+        let tco_in = f64s(&d, "TCO_in");
+        let tco_gt = f64s(&d, "TCO_gt");
+        for i in 0..nb {
+            let e = &pix3d[first + i];
+            let f = e["focal_length"].as_f64().unwrap() * 640.0 / 32.0;
+            assert!(
+                (k_gt[9 * i] - f).abs() < 1e-9 * f,
+                "{stage} scene {}",
+                first + i
+            );
+            let dt: f64 = (0..16)
+                .map(|j| (tco_in[16 * i + j] - tco_gt[16 * i + j]).abs())
+                .sum();
+            assert!(
+                dt > 1e-3,
+                "{stage} sample {i}: the input pose is the ground truth"
+            );
+        }
+        // Render half of the first sample: the renderer at K_crop_in, TCO_in.
+        let kc = &k_crop[0..9];
+        let t = &tco_in[0..16];
+        let pose: Vec<String> = [
+            t[0], t[1], t[2], t[4], t[5], t[6], t[8], t[9], t[10], t[3], t[7], t[11],
+        ]
+        .iter()
+        .map(|v| format!("{v:?}"))
+        .collect();
+        let png = a.join(format!("{stage}{shard}.png"));
+        let o = Command::new(EXE)
+            .args([
+                "render",
+                "--mesh",
+                "golden/meshes/toy_chair/chair.obj",
+                "--size",
+                "120x160",
+            ])
+            .args(["--offset", "0.5,0.5", "--K"])
+            .arg(format!("{:?},{:?},{:?},{:?}", kc[0], kc[4], kc[2], kc[5]))
+            .arg("--pose")
+            .arg(pose.join(","))
+            .arg("-o")
+            .arg(&png)
+            .current_dir(root())
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let img = image::open(&png).unwrap().to_rgb8();
+        let focalpose::dump::DumpData::U8(px) = &input.data else {
+            panic!("input is not u8")
+        };
+        let plane = 120 * 160;
+        let mut lit = 0;
+        for (j, p) in img.pixels().enumerate() {
+            for c in 0..3 {
+                assert_eq!(
+                    px[(3 + c) * plane + j],
+                    p.0[c],
+                    "{stage}{shard} render pixel {j}"
+                );
+            }
+            lit += usize::from(p.0 != [0, 0, 0]);
+        }
+        assert!(lit > 200, "{stage}{shard}: render nearly empty ({lit} px)");
+        // The crop half is a picture, not a constant.
+        let crop = &px[..3 * plane];
+        assert!(crop.iter().max() != crop.iter().min());
+        checked_render += 1;
+    }
+    assert_eq!(checked_render, 4);
+    for d in [a, b, ds] {
+        let _ = std::fs::remove_dir_all(&d);
+        let _ = std::fs::remove_dir_all(d.with_extension("cache"));
+    }
+}

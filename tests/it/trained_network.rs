@@ -1,0 +1,187 @@
+//! The embedded trained networks (issue 16, `golden/train`).
+//!
+//! - `eval --demo N --predictor network` with no weight flags runs them on
+//!   the held-out synthetic set (seed 1000) and reproduces the committed
+//!   200-image evaluation (`golden/train/heldout_eval`, written by the same
+//!   command) image for image on its first images;
+//! - the embedded weights are the committed files, within the size budget,
+//!   with the layout and input size the code assumes;
+//! - `run --trained` on a held-out image gives the estimate `eval` scored
+//!   for it (ground truth from `golden/train/heldout.json`).
+
+use std::process::Command;
+
+use crate::support::{root, EXE};
+
+fn tmp(name: &str) -> std::path::PathBuf {
+    let d = std::env::temp_dir().join(format!("fp_trained_{name}_{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+/// `id -> (e_r, e_t, e_f, e_p)` of an `errors.csv`, in file order.
+fn errors(path: &std::path::Path) -> Vec<(String, [f64; 4])> {
+    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let mut lines = text.lines();
+    let head: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let col = |n: &str| head.iter().position(|h| *h == n).unwrap();
+    let (id, er, et, ef, ep) = (col("id"), col("e_r"), col("e_t"), col("e_f"), col("e_p"));
+    lines
+        .map(|l| {
+            let v: Vec<&str> = l.split(',').collect();
+            let f = |i: usize| v[i].parse::<f64>().unwrap();
+            (v[id].to_string(), [f(er), f(et), f(ef), f(ep)])
+        })
+        .collect()
+}
+
+#[test]
+fn eval_demo_network_runs_the_trained_networks_on_the_heldout_set() {
+    let golden = root().join("golden/train/heldout_eval");
+    let all = errors(&golden.join("errors.csv"));
+    assert!(
+        all.len() >= 200,
+        "the committed held-out run has {} images",
+        all.len()
+    );
+    let out = tmp("eval");
+    let o = Command::new(EXE)
+        .env("XDG_CACHE_HOME", out.with_extension("cache"))
+        .args([
+            "eval",
+            "--quiet",
+            "--demo",
+            "6",
+            "--predictor",
+            "network",
+            "--out",
+        ])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let got = errors(&out.join("errors.csv"));
+    assert_eq!(got.len(), 6);
+    for ((id, e), (gid, g)) in got.iter().zip(&all) {
+        assert_eq!(id, gid);
+        for k in 0..4 {
+            // Bitwise on the generating machine type; the margin covers
+            // machines whose float32 GEMM rounds differently (docs/performance.md).
+            assert!(
+                (e[k] - g[k]).abs() <= 1e-4 * g[k].abs() + 1e-6,
+                "{id} error {k}: {} vs committed {}",
+                e[k],
+                g[k]
+            );
+        }
+    }
+    let _ = std::fs::remove_dir_all(&out);
+    let _ = std::fs::remove_dir_all(out.with_extension("cache"));
+}
+
+#[test]
+fn embedded_weights_are_the_committed_files() {
+    use focalpose::pipeline::trained;
+    let mut total = 0;
+    for (name, bytes) in [("coarse", trained::COARSE), ("refiner", trained::REFINER)] {
+        let p = root().join(format!("golden/train/weights/{name}.safetensors"));
+        let file = std::fs::read(&p).unwrap();
+        assert!(
+            file == bytes,
+            "{} differs from the embedded weights",
+            p.display()
+        );
+        total += file.len();
+        let sd = focalpose::resnet::weights::StateDict::from_bytes(&file, name).unwrap();
+        assert!(sd.get("pose_fc.weight").is_some());
+    }
+    assert!(
+        total <= 10 << 20,
+        "weights take {total} bytes (budget 10 MB)"
+    );
+    let (c, r) = trained::networks::<f32>().unwrap();
+    // Trained, not the identity initialisation: the heads are not zero.
+    for net in [c, r] {
+        let x = focalpose::Tensor::<f32>::from_vec(
+            &[1, 6, trained::NET_SIZE.0, trained::NET_SIZE.1],
+            vec![0.5; 6 * trained::NET_SIZE.0 * trained::NET_SIZE.1],
+        )
+        .unwrap();
+        let y = net.forward(&x, false).unwrap().outputs;
+        let id = [1.0f32, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0];
+        let d: f32 = y.data().iter().zip(id).map(|(a, b)| (a - b).abs()).sum();
+        assert!(
+            d > 1e-3 && y.data().iter().all(|v| v.is_finite()),
+            "{:?}",
+            y.data()
+        );
+    }
+}
+
+#[test]
+fn run_trained_on_a_heldout_image_is_the_eval_run() {
+    // `run --trained` on held-out image 0 (its file is the eval dataset's
+    // image 0) gives the estimate `eval` scored for that image.
+    let gt: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(root().join("golden/train/heldout.json")).unwrap(),
+    )
+    .unwrap();
+    let im = &gt["images"][0];
+    let nums = |v: &serde_json::Value| -> Vec<f64> {
+        v.as_array()
+            .unwrap()
+            .iter()
+            .map(|x| x.as_f64().unwrap())
+            .collect()
+    };
+    let b = nums(&im["box"]);
+    let k = nums(&im["K"]);
+    let o = Command::new(EXE)
+        .current_dir(root())
+        .args([
+            "run",
+            "--trained",
+            "--json",
+            "--mesh",
+            "golden/meshes/toy_chair/chair.obj",
+        ])
+        .arg("--image")
+        .arg(im["image"].as_str().unwrap())
+        .arg("--box")
+        .arg(
+            b.iter()
+                .map(|x| x.to_string())
+                .collect::<Vec<_>>()
+                .join(","),
+        )
+        .arg("--K")
+        .arg(
+            k.iter()
+                .map(|x| x.to_string())
+                .collect::<Vec<_>>()
+                .join(","),
+        )
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let j: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let f = j["K"][0][0].as_f64().unwrap();
+    let e_f = (f - k[0]).abs() / k[0];
+    let t: Vec<f64> = (0..3).map(|i| j["TCO"][i][3].as_f64().unwrap()).collect();
+    let tg: Vec<f64> = (0..3).map(|i| im["TCO"][i][3].as_f64().unwrap()).collect();
+    let norm = |v: [f64; 3]| (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+    let e_t = norm([t[0] - tg[0], t[1] - tg[1], t[2] - tg[2]]) / norm([tg[0], tg[1], tg[2]]);
+    let committed = errors(&root().join("golden/train/heldout_eval/errors.csv"));
+    let (id, g) = &committed[0];
+    assert_eq!(id, "img/chair/0000.png");
+    assert!(
+        (e_t - g[1]).abs() <= 1e-5 * g[1],
+        "e_t {e_t} vs eval {}",
+        g[1]
+    );
+    assert!(
+        (e_f - g[2]).abs() <= 1e-5 * g[2] + 1e-9,
+        "e_f {e_f} vs eval {}",
+        g[2]
+    );
+}
