@@ -7,7 +7,8 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use criterion::{criterion_group, criterion_main, Criterion};
-use focalpose::mesh::{Material, Mesh, Texture};
+use focalpose::mesh::{Material, Mesh};
+use focalpose::picture::Picture;
 use focalpose::render::{RenderParams, Renderer};
 use focalpose::{Intrinsics, Pose};
 
@@ -45,7 +46,7 @@ pub fn textured_sphere(seg: usize) -> Mesh {
             [200 - 100 * c, 80 + 100 * c, (x % 256) as u8]
         })
         .collect();
-    let tex = Arc::new(Texture::new(tw, th, rgb).unwrap());
+    let tex = Arc::new(Picture::new(tw, th, rgb).unwrap());
     let n = tris.len();
     let m = Material {
         name: "tex".into(),

@@ -42,7 +42,6 @@
 //! use std::sync::Arc;
 //! use focalpose::dump::compare::{compare, Tolerances};
 //! use focalpose::mesh::{LoadOptions, Mesh};
-//! use focalpose::picture::Picture;
 //! use focalpose::pipeline::{Observation, OraclePredictor, Pipeline};
 //! use focalpose::render::{RenderParams, Renderer};
 //! use focalpose::{BBox, Config, DatasetKind, Intrinsics, Pose};
@@ -62,7 +61,7 @@
 //!     (x1, y1, x2, y2) = (x1.min(c), y1.min(r), x2.max(c), y2.max(r));
 //! }
 //! let observation = Observation {
-//!     image: Picture::new(w, h, obs.rgb.clone())?.to_tensor::<f64>(),
+//!     image: obs.image.to_tensor::<f64>(),
 //!     bbox: BBox::new(x1 as f64, y1 as f64, x2 as f64, y2 as f64),
 //!     k: Intrinsics::new(600.0, 600.0, 150.0, 100.0),
 //! };

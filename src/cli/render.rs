@@ -10,7 +10,6 @@ use clap::Args;
 use crate::base::geometry::{Intrinsics, Pose};
 use crate::io::fs::{check_outputs, write_files_atomic};
 use crate::io::mesh::{LoadOptions, Mesh};
-use crate::io::safetensors::{serialize, Data, NamedTensor};
 use crate::stages::render::{RenderOutput, RenderParams, Renderer};
 use crate::{Error, Result};
 
@@ -114,26 +113,14 @@ fn ext(p: &Path) -> String {
         .unwrap_or_default()
 }
 
-fn tensor(name: &str, shape: Vec<usize>, data: Data) -> NamedTensor {
-    NamedTensor {
-        name: name.into(),
-        shape,
-        data,
-    }
-}
-
 /// Every output encoded in memory first, then written together: a bad
 /// output path leaves no other output behind.
 fn write_outputs(a: &RenderArgs, out: &RenderOutput) -> Result<()> {
-    let (h, w) = (out.height, out.width);
-    let mut files: Vec<(PathBuf, Vec<u8>)> = vec![(a.output.clone(), out.png_bytes()?)];
+    let mut files: Vec<(PathBuf, Vec<u8>)> = vec![(a.output.clone(), out.image.png_bytes()?)];
     if let Some(p) = &a.depth {
         let bytes = match ext(p).as_str() {
-            "npy" => crate::io::npy::f64_bytes(&[h, w], &out.depth),
-            _ => serialize(
-                &[tensor("depth", vec![h, w], Data::F64(out.depth.clone()))],
-                None,
-            )?,
+            "npy" => out.depth_npy_bytes(),
+            _ => out.depth_safetensors_bytes()?,
         };
         files.push((p.clone(), bytes));
     }
@@ -141,24 +128,7 @@ fn write_outputs(a: &RenderArgs, out: &RenderOutput) -> Result<()> {
         files.push((p.clone(), out.mask_png_bytes()?));
     }
     if let Some(p) = &a.ids {
-        let bary: Vec<f64> = out
-            .barycentric
-            .iter()
-            .flat_map(|b| b.iter().copied())
-            .collect();
-        let bytes = serialize(
-            &[
-                tensor(
-                    "triangle_id",
-                    vec![h, w],
-                    Data::U32(out.triangle_id.clone()),
-                ),
-                tensor("barycentric", vec![h, w, 2], Data::F64(bary)),
-                tensor("depth", vec![h, w], Data::F64(out.depth.clone())),
-            ],
-            None,
-        )?;
-        files.push((p.clone(), bytes));
+        files.push((p.clone(), out.ids_safetensors_bytes()?));
     }
     write_files_atomic(&files)
 }

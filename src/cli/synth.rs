@@ -69,11 +69,7 @@ fn parse_mesh(s: &str, i: usize) -> Result<SynthMesh> {
 /// Run `focalpose synth`.
 pub fn run(a: SynthArgs) -> Result<i32> {
     let meshes: Vec<SynthMesh> = if a.mesh.is_empty() {
-        vec![SynthMesh {
-            obj: crate::synth::demo::demo_mesh_path(),
-            category: "chair".into(),
-            name: "toy_chair".into(),
-        }]
+        vec![SynthMesh::demo()]
     } else {
         a.mesh
             .iter()
@@ -81,23 +77,7 @@ pub fn run(a: SynthArgs) -> Result<i32> {
             .map(|(i, s)| parse_mesh(s, i))
             .collect::<Result<_>>()?
     };
-    for (i, m) in meshes.iter().enumerate() {
-        if let Some(prev) = meshes[..i]
-            .iter()
-            .find(|p| p.category == m.category && p.name == m.name)
-        {
-            return Err(Error::invalid(
-                "--mesh",
-                format!(
-                    "{} and {} both write model/{}/{}",
-                    prev.obj.display(),
-                    m.obj.display(),
-                    m.category,
-                    m.name
-                ),
-            ));
-        }
-    }
+    SynthMesh::check_distinct(&meshes)?;
     let l = crate::base::limits::Limits::global();
     crate::base::limits::Limits::check("synth --n", l.max_synth_scenes, a.n)?;
     let shard = a

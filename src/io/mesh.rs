@@ -11,48 +11,8 @@ use std::sync::Arc;
 
 use crate::base::limits::Limits;
 use crate::io::fs::read_file_bounded_by;
+use crate::io::picture::Picture;
 use crate::{Error, Result};
-
-/// A decoded RGB texture (no sRGB conversion: texels are used as `u8 / 255`).
-#[derive(Debug, Clone, PartialEq)]
-pub struct Texture {
-    /// Width in texels.
-    pub width: usize,
-    /// Height in texels.
-    pub height: usize,
-    /// Row-major texels, 3 bytes (R, G, B) each; row 0 is the top of the image.
-    pub rgb: Vec<u8>,
-}
-
-impl Texture {
-    /// A validated texture: `width, height > 0` and `rgb.len() == 3 width height`.
-    pub fn new(width: usize, height: usize, rgb: Vec<u8>) -> Result<Texture> {
-        let t = Texture { width, height, rgb };
-        t.validate("texture")?;
-        Ok(t)
-    }
-
-    fn validate(&self, what: &str) -> Result<()> {
-        if self.width == 0 || self.height == 0 {
-            return Err(Error::invalid(
-                what,
-                format!("zero-size texture {}x{}", self.width, self.height),
-            ));
-        }
-        let n = self
-            .width
-            .checked_mul(self.height)
-            .and_then(|n| n.checked_mul(3));
-        if n != Some(self.rgb.len()) {
-            return Err(Error::shape(
-                what,
-                format!("{}x{}x3 bytes", self.height, self.width),
-                format!("{} bytes", self.rgb.len()),
-            ));
-        }
-        Ok(())
-    }
-}
 
 /// A material: diffuse colour `Kd` and/or diffuse texture `map_Kd`.
 #[derive(Debug, Clone, PartialEq)]
@@ -61,8 +21,9 @@ pub struct Material {
     pub name: String,
     /// `Kd`, linear RGB in [0, 1] (not clamped here; shading clamps).
     pub kd: Option<[f64; 3]>,
-    /// Decoded `map_Kd` texture.
-    pub texture: Option<Arc<Texture>>,
+    /// Decoded `map_Kd` texture (texels used as `u8 / 255`, no sRGB
+    /// conversion).
+    pub texture: Option<Arc<Picture>>,
 }
 
 /// A triangle mesh in object space (metres).
@@ -157,7 +118,7 @@ impl Mesh {
                 .map(|(_, b)| b.to_vec())
                 .ok_or_else(|| Error::io(p, missing("MTL file")))
         };
-        let read_tex = |p: &Path| -> Result<Texture> {
+        let read_tex = |p: &Path| -> Result<Picture> {
             let t = p.to_string_lossy();
             let b = textures
                 .iter()
@@ -176,7 +137,7 @@ impl Mesh {
         name: &str,
         opts: &LoadOptions,
         read_mtl: &dyn Fn(&Path) -> Result<Vec<u8>>,
-        read_tex: &dyn Fn(&Path) -> Result<Texture>,
+        read_tex: &dyn Fn(&Path) -> Result<Picture>,
     ) -> Result<Mesh> {
         let (models, mats, mtl_dirs) = Self::parse_obj(obj, name, opts, read_mtl)?;
         let materials = Self::load_materials(&mats, &mtl_dirs, name, opts, read_tex)?;
@@ -274,7 +235,7 @@ impl Mesh {
         mtl_dirs: &[PathBuf],
         name: &str,
         opts: &LoadOptions,
-        read_tex: &dyn Fn(&Path) -> Result<Texture>,
+        read_tex: &dyn Fn(&Path) -> Result<Picture>,
     ) -> Result<Vec<Material>> {
         let mut materials = Vec::with_capacity(mats.len());
         for (i, m) in mats.iter().enumerate() {
@@ -563,21 +524,15 @@ fn check_mtl(bytes: &[u8], path: &Path) -> Result<()> {
 
 /// Decode an image file into an RGB texture, rejecting textures over
 /// `max_pixels` texels before decoding. Errors name the file.
-pub fn load_texture(path: &Path, max_pixels: u64) -> Result<Texture> {
+pub fn load_texture(path: &Path, max_pixels: u64) -> Result<Picture> {
     let bytes = read_file_bounded_by(path, Limits::global().max_file_bytes)?;
     decode_texture(&bytes, &path.display().to_string(), max_pixels)
 }
 
 /// Decode encoded PNG/JPEG bytes into an RGB texture (bounded as
-/// [`crate::io::picture::Picture::from_bytes_limited`]); `source` names it.
-pub fn decode_texture(bytes: &[u8], source: &str, max_pixels: u64) -> Result<Texture> {
-    let p = crate::io::picture::Picture::from_bytes_limited(
-        bytes,
-        source,
-        max_pixels,
-        Limits::global(),
-    )
-    .map_err(|e| match e {
+/// [`Picture::from_bytes_limited`]); `source` names it.
+pub fn decode_texture(bytes: &[u8], source: &str, max_pixels: u64) -> Result<Picture> {
+    Picture::from_bytes_limited(bytes, source, max_pixels, Limits::global()).map_err(|e| match e {
         Error::Format { path, detail } => Error::Format {
             path,
             detail: format!("texture: {detail}"),
@@ -588,6 +543,5 @@ pub fn decode_texture(bytes: &[u8], source: &str, max_pixels: u64) -> Result<Tex
             got,
         },
         other => other,
-    })?;
-    Texture::new(p.width, p.height, p.rgb).map_err(|e| Error::format(source, e.to_string()))
+    })
 }

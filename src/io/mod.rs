@@ -1,5 +1,6 @@
 //! Layer 1: reading and writing files. Bounded reads, atomic writes,
-//! safetensors, pictures, OBJ/MTL meshes, checkpoints. Depends on `base` only.
+//! safetensors, pictures (the one RGB image type), OBJ/MTL meshes,
+//! checkpoints. Depends on `base` only.
 
 pub mod checkpoint;
 pub mod fs;

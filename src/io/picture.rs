@@ -1,6 +1,10 @@
-//! RGB u8 pictures: loading PNG/JPEG (observations), saving PNG atomically,
-//! and conversion to the `3 x H x W` float tensor in [0, 1] the pipeline
-//! reads (SPEC 2: fed as `u8 / 255`).
+//! RGB u8 pictures, the crate's one RGB image type: observations (loaded
+//! from PNG/JPEG or preprocessed), the renderer's colour output
+//! (`stages::render::RenderOutput::image`) and mesh textures
+//! (`io::mesh::Material::texture`). Written once on it: PNG encoding (saved
+//! atomically) and the HWC -> CHW conversion, to the `3 x H x W` float tensor
+//! in [0, 1] the pipeline reads (SPEC 2: fed as `u8 / 255`) and to the u8
+//! planes the dump records.
 
 use std::path::Path;
 
@@ -9,7 +13,8 @@ use tiny_skia::{IntSize, Pixmap};
 use crate::base::limits::Limits;
 use crate::{Error, Real, Result, Tensor};
 
-/// An RGB u8 picture, row-major, 3 bytes per pixel.
+/// An RGB u8 picture, row-major, 3 bytes per pixel, row 0 at the top; no
+/// colour-space conversion (a texel or pixel is used as `u8 / 255`).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Picture {
     /// Width in pixels.
@@ -21,16 +26,30 @@ pub struct Picture {
 }
 
 impl Picture {
-    /// From raw RGB bytes; the length must be `3 w h`.
+    /// From raw RGB bytes; the length must be `3 w h` (see
+    /// [`Picture::validate`]).
     pub fn new(width: usize, height: usize, rgb: Vec<u8>) -> Result<Self> {
-        if width == 0 || height == 0 || rgb.len() != 3 * width * height {
+        let p = Picture { width, height, rgb };
+        p.validate("picture")?;
+        Ok(p)
+    }
+
+    /// Check `width, height > 0` and `rgb.len() == 3 width height` (the
+    /// fields are public, so a stage given a picture checks it); the error
+    /// names `what`.
+    pub fn validate(&self, what: &str) -> Result<()> {
+        let n = self
+            .width
+            .checked_mul(self.height)
+            .and_then(|n| n.checked_mul(3));
+        if self.width == 0 || self.height == 0 || n != Some(self.rgb.len()) {
             return Err(Error::shape(
-                "picture",
-                format!("3 x {width} x {height} bytes (non-empty)"),
-                rgb.len().to_string(),
+                what,
+                format!("3 x {} x {} bytes (non-empty)", self.width, self.height),
+                self.rgb.len().to_string(),
             ));
         }
-        Ok(Picture { width, height, rgb })
+        Ok(())
     }
 
     pub(crate) fn to_pixmap(&self) -> Result<Pixmap> {
@@ -57,7 +76,7 @@ impl Picture {
         }
     }
 
-    /// Encode as PNG and write atomically.
+    /// Encode as an 8-bit RGB PNG and write atomically.
     pub fn save_png(&self, path: &Path) -> Result<()> {
         write_png(
             path,
@@ -66,6 +85,27 @@ impl Picture {
             image::ExtendedColorType::Rgb8,
             &self.rgb,
         )
+    }
+
+    /// The 8-bit RGB PNG bytes (deterministic).
+    pub fn png_bytes(&self) -> Result<Vec<u8>> {
+        png_bytes(
+            self.width,
+            self.height,
+            image::ExtendedColorType::Rgb8,
+            &self.rgb,
+        )
+    }
+
+    /// FNV-1a 64 of the size (`width`, `height` as little-endian u64) and
+    /// the RGB bytes, as 16 hex digits: what a run's dump records as
+    /// `image_fnv1a64`, and what a replay checks its image against.
+    pub fn fnv1a64_hex(&self) -> String {
+        let mut bytes = Vec::with_capacity(16 + self.rgb.len());
+        bytes.extend_from_slice(&(self.width as u64).to_le_bytes());
+        bytes.extend_from_slice(&(self.height as u64).to_le_bytes());
+        bytes.extend_from_slice(&self.rgb);
+        format!("{:016x}", crate::base::rng::fnv1a64(&bytes))
     }
 }
 
@@ -98,22 +138,28 @@ pub fn png_bytes(
     Ok(bytes)
 }
 
+/// Interleaved `H x W x C` u8 pixels to `C x H x W` planes of `f(u8)`: the
+/// one HWC -> CHW conversion of the crate.
+fn hwc_to_chw<U: Copy>(hwc: &[u8], plane: usize, channels: usize, f: impl Fn(u8) -> U) -> Vec<U> {
+    let mut data = vec![f(0); channels * plane];
+    for (i, px) in hwc.chunks_exact(channels).enumerate() {
+        for c in 0..channels {
+            data[c * plane + i] = f(px[c]);
+        }
+    }
+    data
+}
+
 /// Interleaved `H x W x C` u8 pixels to a `C x H x W` tensor of `u8 / 255`
-/// (the one HWC -> CHW conversion of the crate; SPEC 2).
+/// (divided in the working precision; SPEC 2).
 pub fn hwc_u8_to_chw<T: Real>(
     hwc: &[u8],
     height: usize,
     width: usize,
     channels: usize,
 ) -> Tensor<T> {
-    let plane = width * height;
-    let mut data = vec![T::zero(); channels * plane];
     let s = T::from_f64(255.0);
-    for (i, px) in hwc.chunks_exact(channels).enumerate() {
-        for c in 0..channels {
-            data[c * plane + i] = T::from_f64(px[c] as f64) / s;
-        }
-    }
+    let data = hwc_to_chw(hwc, width * height, channels, |x| T::from_f64(x as f64) / s);
     Tensor::from_vec(&[channels, height, width], data).expect("shape matches by construction")
 }
 
@@ -177,9 +223,16 @@ impl Picture {
             .map_err(|e| Error::format(source, e.to_string()))
     }
 
-    /// `3 x H x W` tensor of `u8 / 255`.
+    /// `3 x H x W` tensor of `u8 / 255` (the network input; divided in the
+    /// working precision, which for every u8 equals rounding the f64
+    /// quotient).
     pub fn to_tensor<T: Real>(&self) -> Tensor<T> {
         hwc_u8_to_chw(&self.rgb, self.height, self.width, 3)
+    }
+
+    /// The bytes as `3 x H x W` u8 planes (the dump's `render` layout).
+    pub fn to_planes(&self) -> Vec<u8> {
+        hwc_to_chw(&self.rgb, self.width * self.height, 3, |x| x)
     }
 }
 

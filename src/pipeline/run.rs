@@ -523,7 +523,7 @@ impl<T: Real + IntoDumpData> Pipeline<T> {
         let render = self
             .render_stage(&c.k_crop, &pose)
             .map_err(|e| (Step::Render, e))?;
-        let render_chw = render.rgb_chw::<T>();
+        let render_chw = render.image.to_tensor::<T>();
         let mut input = Vec::with_capacity(6 * net_h * net_w);
         input.extend_from_slice(c.crop.data());
         input.extend_from_slice(render_chw.data());
@@ -536,7 +536,7 @@ impl<T: Real + IntoDumpData> Pipeline<T> {
             d.push(
                 &iter_name(index, IterTensor::Render),
                 &[3, net_h, net_w],
-                || render.rgb_planes(),
+                || render.image.to_planes(),
             );
         }
         if self.dump_level >= DumpLevel::Full {

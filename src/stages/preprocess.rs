@@ -122,13 +122,7 @@ pub fn preprocess(
         ));
     }
     let (h, w) = (image.height, image.width);
-    if h == 0 || w == 0 || image.rgb.len() != 3 * h * w {
-        return Err(Error::shape(
-            "preprocess image",
-            format!("3 x {w} x {h} bytes (non-empty)"),
-            image.rgb.len().to_string(),
-        ));
-    }
+    image.validate("preprocess image")?;
     if let Some(m) = mask {
         if m.len() != h * w {
             return Err(Error::shape(
@@ -149,12 +143,7 @@ pub fn preprocess(
     }
 
     // u8 -> f32 / 255, channel-first (C, H, W).
-    let mut img = vec![0f32; 3 * h * w];
-    for (p, px) in image.rgb.chunks_exact(3).enumerate() {
-        for c in 0..3 {
-            img[c * h * w + p] = px[c] as f32 / 255.0;
-        }
-    }
+    let mut img = image.to_tensor::<f32>().into_vec();
     let mut msk: Option<Vec<f32>> = mask.map(|m| m.iter().map(|&v| v as f32).collect());
     let mut kk = [k.fx as f32, k.fy as f32, k.cx as f32, k.cy as f32];
     let (mut ch, mut cw) = (h, w);

@@ -160,7 +160,7 @@ pub fn demo_case() -> Result<DemoCase> {
         for col in 0..w {
             let i = row * w + col;
             if rend.mask[i] {
-                rgb[3 * i..3 * i + 3].copy_from_slice(&rend.rgb[3 * i..3 * i + 3]);
+                rgb[3 * i..3 * i + 3].copy_from_slice(&rend.image.rgb[3 * i..3 * i + 3]);
                 x1 = x1.min(col);
                 y1 = y1.min(row);
                 x2 = x2.max(col);
@@ -305,26 +305,14 @@ pub fn verify_against_golden(dump: &Dump) -> Result<(bool, Report)> {
 }
 
 fn overlay_panel(case: &DemoCase, pose: &Pose<f64>, k: &Intrinsics<f64>) -> Result<Picture> {
-    let (h, w) = (case.picture.height, case.picture.width);
-    let render = |p: &Pose<f64>, k: &Intrinsics<f64>| {
-        case.renderer.render(&RenderParams {
-            height: h,
-            width: w,
-            k: *k,
-            pose: *p,
-            offset: case.config.render_offset,
-            supersample: 1,
-        })
-    };
-    let boxes = [(case.bbox, crate::synth::overlay::colors::BOX_INPUT)];
-    let gt = crate::synth::overlay::overlay(
+    crate::synth::overlay::prediction_panel(
         &case.picture,
-        &render(&case.gt_pose, &case.gt_k)?,
-        0.6,
-        &boxes,
-    )?;
-    let pred = crate::synth::overlay::overlay(&case.picture, &render(pose, k)?, 0.6, &boxes)?;
-    crate::synth::overlay::panel(&[case.picture.clone(), gt, pred])
+        &case.renderer,
+        case.config.render_offset,
+        &case.bbox,
+        Some((case.gt_pose, case.gt_k)),
+        (*pose, *k),
+    )
 }
 
 fn errors_json(e: [f64; 3]) -> Value {

@@ -6,8 +6,8 @@
 use tiny_skia::{Color, IntSize, Mask, Paint, PathBuilder, PixmapPaint, Rect, Stroke, Transform};
 
 use crate::io::picture::Picture;
-use crate::stages::render::RenderOutput;
-use crate::{BBox, Error, Result};
+use crate::stages::render::{RenderOutput, RenderParams, Renderer};
+use crate::{BBox, Error, Intrinsics, Pose, Result};
 
 /// Colours used by the overlays.
 pub mod colors {
@@ -36,7 +36,7 @@ pub fn overlay(
     }
     let (w, h) = (image.width, image.height);
     let mut base = image.to_pixmap()?;
-    let rend = Picture::new(w, h, render.rgb.clone())?.to_pixmap()?;
+    let rend = render.image.to_pixmap()?;
     let size =
         IntSize::from_wh(w as u32, h as u32).ok_or_else(|| Error::invalid("size", "zero"))?;
     let mask_bytes: Vec<u8> = render
@@ -123,4 +123,36 @@ pub fn panel(pictures: &[Picture]) -> Result<Picture> {
         x0 += p.width + gap;
     }
     Picture::new(w, h, rgb)
+}
+
+/// The paper-style panel of a run, everything in `picture`'s frame: the
+/// picture, then for the ground truth (when given) and the prediction the
+/// render at that `(TCO, K)` (pixel offset `offset`) blended over the
+/// picture at opacity 0.6 with its contour and `bbox`:
+/// input | ground truth | prediction, or input | prediction.
+pub fn prediction_panel(
+    picture: &Picture,
+    renderer: &Renderer,
+    offset: [f64; 2],
+    bbox: &BBox<f64>,
+    gt: Option<(Pose<f64>, Intrinsics<f64>)>,
+    pred: (Pose<f64>, Intrinsics<f64>),
+) -> Result<Picture> {
+    let draw = |pose: Pose<f64>, k: Intrinsics<f64>| -> Result<Picture> {
+        let rend = renderer.render(&RenderParams {
+            height: picture.height,
+            width: picture.width,
+            k,
+            pose,
+            offset,
+            supersample: 1,
+        })?;
+        overlay(picture, &rend, 0.6, &[(*bbox, colors::BOX_INPUT)])
+    };
+    let mut panels = vec![picture.clone()];
+    if let Some((p, k)) = gt {
+        panels.push(draw(p, k)?);
+    }
+    panels.push(draw(pred.0, pred.1)?);
+    panel(&panels)
 }

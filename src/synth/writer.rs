@@ -37,6 +37,40 @@ pub struct SynthMesh {
     pub name: String,
 }
 
+impl SynthMesh {
+    /// The embedded demo chair (`chair`, `toy_chair`).
+    pub fn demo() -> Self {
+        SynthMesh {
+            obj: crate::synth::demo::demo_mesh_path(),
+            category: "chair".into(),
+            name: "toy_chair".into(),
+        }
+    }
+
+    /// Check that no two meshes write the same `model/<class>/<name>`
+    /// folder; the error names `--mesh` and both OBJ files.
+    pub fn check_distinct(meshes: &[SynthMesh]) -> Result<()> {
+        for (i, m) in meshes.iter().enumerate() {
+            if let Some(prev) = meshes[..i]
+                .iter()
+                .find(|p| p.category == m.category && p.name == m.name)
+            {
+                return Err(Error::invalid(
+                    "--mesh",
+                    format!(
+                        "{} and {} both write model/{}/{}",
+                        prev.obj.display(),
+                        m.obj.display(),
+                        m.category,
+                        m.name
+                    ),
+                ));
+            }
+        }
+        Ok(())
+    }
+}
+
 /// One scene to render.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Scene {
@@ -206,7 +240,7 @@ pub fn write_pix3d_indexed(
                 for c in 0..w {
                     let j = r * w + c;
                     if rend.mask[j] {
-                        rgb[3 * j..3 * j + 3].copy_from_slice(&rend.rgb[3 * j..3 * j + 3]);
+                        rgb[3 * j..3 * j + 3].copy_from_slice(&rend.image.rgb[3 * j..3 * j + 3]);
                         x1 = x1.min(c);
                         y1 = y1.min(r);
                         x2 = x2.max(c);
@@ -265,12 +299,7 @@ pub fn write_pix3d_indexed(
 /// The embedded default dataset: `n` [`demo_scenes`] of the committed demo
 /// chair (`golden/meshes/toy_chair/chair.obj`, class chair) at `out`.
 pub fn write_demo_dataset(out: &Path, n: usize) -> Result<PathBuf> {
-    let meshes = [SynthMesh {
-        obj: crate::synth::demo::demo_mesh_path(),
-        category: "chair".into(),
-        name: "toy_chair".into(),
-    }];
-    write_pix3d(&meshes, &demo_scenes(n), out)
+    write_pix3d(&[SynthMesh::demo()], &demo_scenes(n), out)
 }
 
 /// The SPEC 8 training kind of a Pix3D class (chair has its own distance

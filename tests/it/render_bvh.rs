@@ -170,7 +170,7 @@ fn params(h: usize, w: usize, f: f64, r: Mat3<f64>, t: [f64; 3], off: [f64; 2]) 
 
 fn assert_bits_equal(a: &RenderOutput, b: &RenderOutput, what: &str) {
     assert_eq!(a.triangle_id, b.triangle_id, "{what}: ids");
-    assert_eq!(a.rgb, b.rgb, "{what}: rgb");
+    assert_eq!(a.image, b.image, "{what}: rgb");
     assert_eq!(a.mask, b.mask, "{what}: mask");
     for i in 0..a.depth.len() {
         assert_eq!(

@@ -83,7 +83,7 @@ fn cli_render_writes_all_outputs() {
     let out = r.render(&p).unwrap();
     assert!(out.hit_count() > 200);
     let img = image::open(&png).unwrap().to_rgb8();
-    assert_eq!(img.into_raw(), out.rgb);
+    assert_eq!(img.into_raw(), out.image.rgb);
     let m = image::open(&mask).unwrap().to_luma8().into_raw();
     assert_eq!(
         m,

@@ -290,7 +290,7 @@ fn object_behind_camera_gives_the_empty_render() {
     p.pose.t = [0.0, 0.0, -1.0];
     let out = r.render(&p).unwrap();
     assert_eq!(out.hit_count(), 0);
-    assert!(out.rgb.iter().all(|&x| x == 0));
+    assert!(out.image.rgb.iter().all(|&x| x == 0));
     assert!(out.depth.iter().all(|&x| x == 0.0));
     assert!(out.triangle_id.iter().all(|&x| x == NO_HIT));
     assert!(out.barycentric.iter().all(|&b| b == [0.0, 0.0]));

@@ -164,7 +164,9 @@ fn golden_images_ids_depth_bitwise_equal_numpy_definition() {
         }
         let (h, w, rgb) = load_png(&root().join(format!("golden/render/{}.png", c.name)));
         assert_eq!((h, w), (p.height, p.width), "{}", c.name);
-        let bad_rgb = (0..rgb.len()).filter(|&i| rgb[i] != out.rgb[i]).count();
+        let bad_rgb = (0..rgb.len())
+            .filter(|&i| rgb[i] != out.image.rgb[i])
+            .count();
         assert_eq!(
             bad_rgb, 0,
             "{}: {bad_rgb} RGB bytes differ from the golden PNG",

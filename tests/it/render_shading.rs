@@ -5,13 +5,14 @@
 
 use std::sync::Arc;
 
-use focalpose::mesh::{Material, Mesh, Texture};
+use focalpose::mesh::{Material, Mesh};
+use focalpose::picture::Picture;
 use focalpose::render::{quantize, sample_bilinear, RenderParams, Renderer, NO_HIT};
 use focalpose::{Intrinsics, Pose};
 
-fn tex2x2() -> Texture {
+fn tex2x2() -> Picture {
     // row 0 (top): red, green; row 1: blue, white
-    Texture::new(2, 2, vec![255, 0, 0, 0, 255, 0, 0, 0, 255, 255, 255, 255]).unwrap()
+    Picture::new(2, 2, vec![255, 0, 0, 0, 255, 0, 0, 0, 255, 255, 255, 255]).unwrap()
 }
 
 #[test]
@@ -95,7 +96,7 @@ fn facing_textured_quad_hits_expected_texels() {
     let out = r.render(&p).unwrap();
     let px = |r: usize, c: usize| {
         let i = 3 * (r * 101 + c);
-        [out.rgb[i], out.rgb[i + 1], out.rgb[i + 2]]
+        [out.image.rgb[i], out.image.rgb[i + 1], out.image.rgb[i + 2]]
     };
     // pixel (75, 25): x = -0.25, y = 0.25 -> u = 0.25, v = 0.75 -> top-left
     // texel (red). Shading: |n.d_hat| = 1/sqrt(1 + 0.125) for d = (-.25,.25,1).
@@ -118,7 +119,7 @@ fn facing_textured_quad_hits_expected_texels() {
     let o2 = r.render(&p2).unwrap();
     assert_eq!(o2.triangle_id[0], NO_HIT); // x = -1: outside
     assert_eq!(o2.depth[0], 0.0);
-    assert_eq!(&o2.rgb[0..3], &[0, 0, 0]);
+    assert_eq!(&o2.image.rgb[0..3], &[0, 0, 0]);
     assert_eq!(o2.barycentric[0], [0.0, 0.0]);
 }
 
@@ -132,7 +133,7 @@ fn perspective_correct_barycentrics_and_uv() {
     let pos = vec![[0.0, 0.0, 1.0], [1.0, 0.0, 2.0], [0.0, 1.0, 1.0]];
     let uvs = vec![[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]];
     // texture: 4 columns, 1 row, distinct reds
-    let tex = Texture::new(4, 1, vec![0, 0, 0, 80, 0, 0, 160, 0, 0, 240, 0, 0]).unwrap();
+    let tex = Picture::new(4, 1, vec![0, 0, 0, 80, 0, 0, 160, 0, 0, 240, 0, 0]).unwrap();
     let m = Material {
         name: "m".into(),
         kd: None,
@@ -175,7 +176,7 @@ fn perspective_correct_barycentrics_and_uv() {
             let dl = (x * x + y * y + 1.0f64).sqrt();
             let cos = ((-d[0] + d[2]) / 2f64.sqrt() / dl).abs();
             let expect = albedo * (0.5 + 0.5 * cos);
-            let got = out.rgb[3 * i] as f64 / 255.0;
+            let got = out.image.rgb[3 * i] as f64 / 255.0;
             assert!(
                 (got - expect).abs() <= 0.5 / 255.0 + 1e-9,
                 "colour ({row},{col}) {got} vs {expect}"
@@ -221,7 +222,7 @@ fn shading_factor_and_material_fallbacks() {
         };
         let mesh = Mesh::from_parts(pos.clone(), vec![], vec![[0, 1, 2]], tm, mats).unwrap();
         let out = Renderer::new(Arc::new(mesh)).unwrap().render(&p).unwrap();
-        assert_eq!(&out.rgb[..], &expect[..]);
+        assert_eq!(&out.image.rgb[..], &expect[..]);
         assert!((out.depth[0] - 2.0).abs() < 1e-15);
     }
 }
@@ -259,11 +260,11 @@ fn supersampling_averages_fixed_subsamples() {
     let out = r.render(&p).unwrap();
     let s = 0.5 + 0.5 / (1.0f64 + 0.0625 + 0.0625).sqrt(); // d = (.25, +-.25, 1)
     let expect = quantize((0.0 + s + 0.0 + s) / 4.0);
-    assert_eq!(&out.rgb[..], &[expect; 3]);
+    assert_eq!(&out.image.rgb[..], &[expect; 3]);
     // geometry outputs come from the primary ray (x = 0: on the edge, hit)
     assert!(out.mask[0]);
     p.supersample = 1;
-    assert_eq!(&r.render(&p).unwrap().rgb[..], &[255; 3]);
+    assert_eq!(&r.render(&p).unwrap().image.rgb[..], &[255; 3]);
 }
 
 #[test]
@@ -284,12 +285,12 @@ fn rgb_chw_is_u8_over_255() {
         Pose::new(id, [0.0, 0.0, 2.0]),
     );
     let out = r.render(&p).unwrap();
-    let t32 = out.rgb_chw::<f32>();
-    let t64 = out.rgb_chw::<f64>();
+    let t32 = out.image.to_tensor::<f32>();
+    let t64 = out.image.to_tensor::<f64>();
     assert_eq!(t32.shape(), &[3, 6, 8]);
     for ch in 0..3 {
         for q in 0..48 {
-            let u = out.rgb[3 * q + ch];
+            let u = out.image.rgb[3 * q + ch];
             assert_eq!(t32.data()[ch * 48 + q], u as f32 / 255.0f32);
             assert_eq!(t64.data()[ch * 48 + q], u as f64 / 255.0);
         }
@@ -306,13 +307,13 @@ fn rgb_chw_f32_equals_float32_division_for_every_byte() {
     let out = focalpose::render::RenderOutput {
         height: 16,
         width: 16,
-        rgb: rgb.clone(),
+        image: Picture::new(16, 16, rgb.clone()).unwrap(),
         depth: vec![0.0; n],
         mask: vec![false; n],
         triangle_id: vec![NO_HIT; n],
         barycentric: vec![[0.0; 2]; n],
     };
-    let t = out.rgb_chw::<f32>();
+    let t = out.image.to_tensor::<f32>();
     for p in 0..n {
         for ch in 0..3 {
             let want = rgb[3 * p + ch] as f32 / 255.0f32;

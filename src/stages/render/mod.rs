@@ -64,8 +64,9 @@ use rayon::prelude::*;
 
 use crate::base::geometry::{dot, mat_t_vec, Intrinsics, Pose};
 use crate::io::mesh::Mesh;
-use crate::io::picture::png_bytes;
-use crate::{Error, Real, Result, Tensor};
+use crate::io::picture::{png_bytes, Picture};
+use crate::io::safetensors::{serialize, Data, NamedTensor};
+use crate::{Error, Result};
 
 use bvh::{build_bvh, tri_vertices, Node, Tri};
 use ray::Ray;
@@ -212,8 +213,9 @@ pub struct RenderOutput {
     pub height: usize,
     /// Width `W`.
     pub width: usize,
-    /// Quantised colour, `H * W * 3` interleaved RGB.
-    pub rgb: Vec<u8>,
+    /// Quantised colour, `H x W` RGB (its `3 x H x W` tensor, u8 planes
+    /// and PNG bytes are [`Picture`] methods).
+    pub image: Picture,
     /// Hit `t` = camera depth z in metres; `0` where empty.
     pub depth: Vec<f64>,
     /// True where a triangle is hit.
@@ -226,36 +228,9 @@ pub struct RenderOutput {
 }
 
 impl RenderOutput {
-    /// The colour as a `3 x H x W` tensor of `u8 / 255` (the network input).
-    pub fn rgb_chw<T: Real>(&self) -> Tensor<T> {
-        crate::io::picture::hwc_u8_to_chw(&self.rgb, self.height, self.width, 3)
-    }
-
-    /// The colour as `3 x H x W` u8 planes (the dump's `render` layout).
-    pub fn rgb_planes(&self) -> Vec<u8> {
-        let plane = self.width * self.height;
-        let mut chw = vec![0u8; 3 * plane];
-        for (i, px) in self.rgb.chunks_exact(3).enumerate() {
-            for c in 0..3 {
-                chw[c * plane + i] = px[c];
-            }
-        }
-        chw
-    }
-
     /// Number of pixels covered by the mesh.
     pub fn hit_count(&self) -> usize {
         self.mask.iter().filter(|&&m| m).count()
-    }
-
-    /// The colour as 8-bit RGB PNG bytes.
-    pub fn png_bytes(&self) -> Result<Vec<u8>> {
-        png_bytes(
-            self.width,
-            self.height,
-            image::ExtendedColorType::Rgb8,
-            &self.rgb,
-        )
     }
 
     /// The mask as 8-bit grey PNG bytes (255 = hit).
@@ -264,14 +239,55 @@ impl RenderOutput {
         png_bytes(self.width, self.height, image::ExtendedColorType::L8, &m)
     }
 
-    /// Write the colour as an 8-bit RGB PNG, atomically.
-    pub fn save_png(&self, path: &Path) -> Result<()> {
-        crate::io::fs::write_atomic(path, &self.png_bytes()?)
-    }
-
     /// Write the mask as an 8-bit grey PNG (255 = hit), atomically.
     pub fn save_mask_png(&self, path: &Path) -> Result<()> {
         crate::io::fs::write_atomic(path, &self.mask_png_bytes()?)
+    }
+
+    /// The depth as an `H x W` float64 `.npy` file's bytes.
+    pub fn depth_npy_bytes(&self) -> Vec<u8> {
+        crate::io::npy::f64_bytes(&[self.height, self.width], &self.depth)
+    }
+
+    /// The depth as a safetensors file's bytes: `depth`, `H x W` float64.
+    pub fn depth_safetensors_bytes(&self) -> Result<Vec<u8>> {
+        serialize(&[self.depth_tensor()], None)
+    }
+
+    /// The geometry buffers as a safetensors file's bytes: `triangle_id`
+    /// (`H x W` u32, [`NO_HIT`] where empty), `barycentric` (`H x W x 2`
+    /// float64) and `depth` (`H x W` float64).
+    pub fn ids_safetensors_bytes(&self) -> Result<Vec<u8>> {
+        let (h, w) = (self.height, self.width);
+        let bary: Vec<f64> = self
+            .barycentric
+            .iter()
+            .flat_map(|b| b.iter().copied())
+            .collect();
+        serialize(
+            &[
+                NamedTensor {
+                    name: "triangle_id".into(),
+                    shape: vec![h, w],
+                    data: Data::U32(self.triangle_id.clone()),
+                },
+                NamedTensor {
+                    name: "barycentric".into(),
+                    shape: vec![h, w, 2],
+                    data: Data::F64(bary),
+                },
+                self.depth_tensor(),
+            ],
+            None,
+        )
+    }
+
+    fn depth_tensor(&self) -> NamedTensor {
+        NamedTensor {
+            name: "depth".into(),
+            shape: vec![self.height, self.width],
+            data: Data::F64(self.depth.clone()),
+        }
     }
 }
 
@@ -418,17 +434,22 @@ impl Renderer {
                 }
             }
         });
+        // The fields are filled below to `3 h w` bytes: valid by construction.
         let mut out = RenderOutput {
             height: h,
             width: w,
-            rgb: Vec::with_capacity(3 * h * w),
+            image: Picture {
+                width: w,
+                height: h,
+                rgb: Vec::with_capacity(3 * h * w),
+            },
             depth: Vec::with_capacity(h * w),
             mask: Vec::with_capacity(h * w),
             triangle_id: Vec::with_capacity(h * w),
             barycentric: Vec::with_capacity(h * w),
         };
         for q in &px {
-            out.rgb.extend_from_slice(&q.rgb);
+            out.image.rgb.extend_from_slice(&q.rgb);
             out.depth.push(q.depth);
             out.mask.push(q.id != NO_HIT);
             out.triangle_id.push(q.id);

@@ -6,7 +6,7 @@
 use super::ray::{Hit, Ray};
 use super::Renderer;
 use crate::base::geometry::dot;
-use crate::io::mesh::Texture;
+use crate::io::picture::Picture;
 
 /// Unit geometric normal `n / sqrt(n.n)`, `n = (B - A) x (C - A)`; `None`
 /// when degenerate (`n.n == 0` or not finite).
@@ -77,7 +77,7 @@ pub fn quantize(c: f64) -> u8 {
 
 /// Bilinear `map_Kd` lookup at OBJ texture coordinates `(u, v)` (module doc:
 /// texel centres at half-integers, `v` flipped, repeat wrap, `u8 / 255`).
-pub fn sample_bilinear(tex: &Texture, u: f64, v: f64) -> [f64; 3] {
+pub fn sample_bilinear(tex: &Picture, u: f64, v: f64) -> [f64; 3] {
     let (tw, th) = (tex.width as f64, tex.height as f64);
     let x = u * tw - 0.5;
     let y = (1.0 - v) * th - 0.5;
