@@ -3,18 +3,18 @@
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
-use serde_json::{json, Value};
-
 use super::args::parse_numbers;
 use crate::base::config::{Config, DatasetKind, Profile};
-use crate::dump::names::{iter_name, IterTensor};
 use crate::dump::{Dump, IntoDumpData};
 use crate::eval::predictor::PredictorChoice;
 use crate::io::mesh::{LoadOptions, Mesh};
 use crate::io::picture::Picture;
-use crate::pipeline::{DumpLevel, Observation, Pipeline, Predictor, RunResult};
+use crate::pipeline::frames::{oracle_target, result_json, to_processed_frame, Processed};
+use crate::pipeline::inputs::{RecordedRun, RunInputs};
+use crate::pipeline::{DumpLevel, Observation, Pipeline, Predictor};
 use crate::stages::network::ResNetConfig;
 use crate::stages::render::Renderer;
+use crate::synth::overlay::prediction_panel;
 use crate::{BBox, Error, Intrinsics, Pose, Real, Result};
 
 /// Network architectures `--arch` accepts.
@@ -303,154 +303,6 @@ pub fn parse_k(flag: &str, s: &str) -> Result<Intrinsics<f64>> {
     Ok(Intrinsics::new(v[0], v[1], v[2], v[3]))
 }
 
-/// The map from the input image's frame to the frame the loop runs in (the
-/// dataset's full-image size after SPEC 6 preprocessing): pixel
-/// `u' = (u - a) s + b` per axis, `f' = s f`. Poses are the same in both
-/// frames (preprocessing is a scale and shift of the image plane).
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct FrameMap {
-    /// Scale `(sx, sy)`.
-    pub scale: [f64; 2],
-    /// `a` (input-frame point).
-    pub from: [f64; 2],
-    /// `b` (its image in the processed frame).
-    pub to: [f64; 2],
-    /// Input image size `(H, W)`.
-    pub input_hw: (usize, usize),
-    /// Processed size `(H, W)`.
-    pub processed_hw: (usize, usize),
-}
-
-impl FrameMap {
-    /// No preprocessing.
-    pub fn identity(hw: (usize, usize)) -> Self {
-        FrameMap {
-            scale: [1.0, 1.0],
-            from: [0.0, 0.0],
-            to: [0.0, 0.0],
-            input_hw: hw,
-            processed_hw: hw,
-        }
-    }
-    /// Whether this maps anything.
-    pub fn is_identity(&self) -> bool {
-        self.input_hw == self.processed_hw && self.scale == [1.0, 1.0] && self.from == self.to
-    }
-    /// The map that takes `k0` (input frame) to `k1` (processed frame).
-    pub fn from_k(
-        k0: &Intrinsics<f64>,
-        k1: &Intrinsics<f64>,
-        input_hw: (usize, usize),
-        processed_hw: (usize, usize),
-    ) -> Self {
-        FrameMap {
-            scale: [k1.fx / k0.fx, k1.fy / k0.fy],
-            from: [k0.cx, k0.cy],
-            to: [k1.cx, k1.cy],
-            input_hw,
-            processed_hw,
-        }
-    }
-    fn u(&self, u: f64, axis: usize) -> f64 {
-        (u - self.from[axis]) * self.scale[axis] + self.to[axis]
-    }
-    fn u_inv(&self, u: f64, axis: usize) -> f64 {
-        (u - self.to[axis]) / self.scale[axis] + self.from[axis]
-    }
-    /// Input-frame K to the processed frame.
-    pub fn k(&self, k: &Intrinsics<f64>) -> Intrinsics<f64> {
-        if self.is_identity() {
-            return *k;
-        }
-        Intrinsics::new(
-            k.fx * self.scale[0],
-            k.fy * self.scale[1],
-            self.u(k.cx, 0),
-            self.u(k.cy, 1),
-        )
-    }
-    /// Processed-frame K back to the input frame.
-    pub fn k_inv(&self, k: &Intrinsics<f64>) -> Intrinsics<f64> {
-        if self.is_identity() {
-            return *k;
-        }
-        Intrinsics::new(
-            k.fx / self.scale[0],
-            k.fy / self.scale[1],
-            self.u_inv(k.cx, 0),
-            self.u_inv(k.cy, 1),
-        )
-    }
-    /// Input-frame box to the processed frame.
-    pub fn bbox(&self, b: &BBox<f64>) -> BBox<f64> {
-        if self.is_identity() {
-            return *b;
-        }
-        BBox::new(
-            self.u(b.x1, 0),
-            self.u(b.y1, 1),
-            self.u(b.x2, 0),
-            self.u(b.y2, 1),
-        )
-    }
-}
-
-fn matrix_json<const N: usize, const M: usize>(m: &[[f64; M]; N]) -> Value {
-    json!(m.iter().map(|row| row.to_vec()).collect::<Vec<_>>())
-}
-
-/// The result of a run as JSON: TCO, K and f per iteration and final. `K`
-/// and `f` are in the input image's frame (`"frame": "input"`); when the
-/// image was preprocessed the loop's values are under `K_processed` and
-/// `f_processed`, and `frames` gives both sizes.
-pub fn result_json<T: Real>(r: &RunResult<T>, map: &FrameMap) -> Value {
-    let pose = |p: &Pose<T>| -> Value { matrix_json(&p.cast::<f64>().to_matrix4()) };
-    let put_k = |o: &mut serde_json::Map<String, Value>, k: &Intrinsics<T>, with_f: bool| {
-        let kp: Intrinsics<f64> = k.cast();
-        let ki = map.k_inv(&kp);
-        o.insert("K".into(), matrix_json(&ki.to_matrix()));
-        if with_f {
-            o.insert("f".into(), json!(ki.fx));
-        }
-        if !map.is_identity() {
-            o.insert("K_processed".into(), matrix_json(&kp.to_matrix()));
-            if with_f {
-                o.insert("f_processed".into(), json!(kp.fx));
-            }
-        }
-    };
-    let iters: Vec<Value> = r
-        .iterations
-        .iter()
-        .enumerate()
-        .map(|(i, it)| {
-            let mut o = serde_json::Map::new();
-            o.insert("iteration".into(), json!(i + 1));
-            o.insert("stage".into(), json!(it.stage.as_str()));
-            o.insert("TCO".into(), pose(&it.pose_out));
-            put_k(&mut o, &it.k_out, true);
-            Value::Object(o)
-        })
-        .collect();
-    let mut init = serde_json::Map::new();
-    init.insert("TCO".into(), pose(&r.init_pose));
-    put_k(&mut init, &r.init_k, false);
-    let mut o = serde_json::Map::new();
-    o.insert("frame".into(), json!("input"));
-    o.insert(
-        "frames".into(),
-        json!({
-            "input_hw": [map.input_hw.0, map.input_hw.1],
-            "processed_hw": [map.processed_hw.0, map.processed_hw.1],
-        }),
-    );
-    o.insert("init".into(), Value::Object(init));
-    o.insert("iterations".into(), Value::Array(iters));
-    o.insert("TCO".into(), pose(&r.pose));
-    put_k(&mut o, &r.k, true);
-    Value::Object(o)
-}
-
 /// Mesh loading options of `run` (`--texture-fallback`).
 pub fn load_options(texture_fallback: bool) -> LoadOptions {
     LoadOptions {
@@ -465,132 +317,18 @@ pub fn load_renderer_with(path: &Path, opts: &LoadOptions) -> Result<Arc<Rendere
     Ok(Arc::new(Renderer::new(Arc::new(mesh))?))
 }
 
-/// The final render blended over the picture, everything in the picture's
-/// frame: the panel input | prediction, or input | ground truth |
-/// prediction when a ground truth is given.
-pub fn write_overlay(
-    path: &Path,
-    picture: &Picture,
-    renderer: &Renderer,
-    pred: (Pose<f64>, Intrinsics<f64>),
-    bbox: &BBox<f64>,
-    offset: [f64; 2],
-    gt: Option<(Pose<f64>, Intrinsics<f64>)>,
-) -> Result<()> {
-    let draw = |pose: Pose<f64>, k: Intrinsics<f64>| -> Result<Picture> {
-        let rend = renderer.render(&crate::stages::render::RenderParams {
-            height: picture.height,
-            width: picture.width,
-            k,
-            pose,
-            offset,
-            supersample: 1,
-        })?;
-        crate::synth::overlay::overlay(
-            picture,
-            &rend,
-            0.6,
-            &[(*bbox, crate::synth::overlay::colors::BOX_INPUT)],
-        )
-    };
-    let mut panels = vec![picture.clone()];
-    if let Some((p, k)) = gt {
-        panels.push(draw(p, k)?);
-    }
-    panels.push(draw(pred.0, pred.1)?);
-    crate::synth::overlay::panel(&panels)?.save_png(path)
-}
-
-/// FNV-1a 64 of a picture's size and RGB bytes, as 16 hex digits (what a
-/// dump records as `image_fnv1a64`).
-pub fn picture_hash(p: &Picture) -> String {
-    let mut bytes = Vec::with_capacity(16 + p.rgb.len());
-    bytes.extend_from_slice(&(p.width as u64).to_le_bytes());
-    bytes.extend_from_slice(&(p.height as u64).to_le_bytes());
-    bytes.extend_from_slice(&p.rgb);
-    format!("{:016x}", crate::base::rng::fnv1a64(&bytes))
-}
-
-/// FNV-1a 64 of a file's bytes, as 16 hex digits (`mesh_fnv1a64`: the OBJ).
-pub fn file_hash(path: &Path) -> Result<String> {
-    let b = crate::io::fs::read_file_bounded_by(
-        path,
-        crate::base::limits::Limits::global().max_file_bytes,
-    )?;
-    Ok(format!("{:016x}", crate::base::rng::fnv1a64(&b)))
-}
-
 /// What `run` takes from a replayed dump's metadata.
 struct ReplaySource {
-    dump: Dump,
+    run: RecordedRun,
     config: Config,
     dtype_f64: bool,
-    /// Iterations (coarse + refiner) whose outputs the dump holds.
-    recorded: usize,
-}
-
-/// The OBJ files of `--mesh-db`: a folder's `.obj` files (recursively,
-/// sorted by path) or a list file's lines (relative to the list's folder).
-fn mesh_database(path: &Path) -> Result<Vec<PathBuf>> {
-    let mut out = Vec::new();
-    if path.is_dir() {
-        fn walk(d: &Path, out: &mut Vec<PathBuf>) -> Result<()> {
-            for e in std::fs::read_dir(d).map_err(|e| Error::io(d, e))? {
-                let p = e.map_err(|e| Error::io(d, e))?.path();
-                if p.is_dir() {
-                    walk(&p, out)?;
-                } else if p.extension().is_some_and(|x| x.eq_ignore_ascii_case("obj")) {
-                    out.push(p);
-                }
-            }
-            Ok(())
-        }
-        walk(path, &mut out)?;
-        out.sort();
-    } else {
-        let text = crate::io::fs::read_text(path)?;
-        let base = path.parent().map(Path::to_path_buf).unwrap_or_default();
-        out = text
-            .lines()
-            .map(str::trim)
-            .filter(|l| !l.is_empty() && !l.starts_with('#'))
-            .map(|l| base.join(l))
-            .collect();
-    }
-    if out.is_empty() {
-        return Err(Error::invalid(
-            "--mesh-db",
-            format!("{}: no OBJ files", path.display()),
-        ));
-    }
-    let max = crate::base::limits::Limits::global().max_dataset_samples;
-    crate::base::limits::Limits::check(
-        format!("--mesh-db {}: meshes", path.display()),
-        max,
-        out.len() as u64,
-    )?;
-    Ok(out)
 }
 
 fn replay_source(path: &Path, args: &RunArgs) -> Result<ReplaySource> {
-    let dump = Dump::read(path)?;
+    let run = RecordedRun::read(path)?;
     let shown = path.display().to_string();
-    let recorded = (1..)
-        .take_while(|&i| dump.get(&iter_name(i, IterTensor::Outputs)).is_some())
-        .count();
-    if recorded == 0 {
-        return Err(Error::format(
-            &shown,
-            "holds no network outputs (iter01/outputs): not a run dump",
-        ));
-    }
-    let config = match dump.meta.get("config") {
-        Some(v) => serde_json::from_value::<Config>(v.clone()).map_err(|e| {
-            Error::format(
-                &shown,
-                format!("metadata `config` is not a run config: {e}"),
-            )
-        })?,
+    let config = match run.config()? {
+        Some(c) => c,
         None => match (args.profile, args.dataset) {
             (Some(p), Some(d)) => Config::new(p.into(), d.into()),
             _ => {
@@ -630,21 +368,7 @@ fn replay_source(path: &Path, args: &RunArgs) -> Result<ReplaySource> {
             ));
         }
     }
-    let dtype = dump
-        .meta
-        .get("dtype")
-        .and_then(Value::as_str)
-        .map(str::to_ascii_lowercase);
-    let dtype_f64 = match dtype.as_deref() {
-        Some("f64") => true,
-        Some("f32") | None => false,
-        Some(other) => {
-            return Err(Error::format(
-                &shown,
-                format!("unknown dtype {other:?} in metadata"),
-            ))
-        }
-    };
+    let dtype_f64 = run.dtype_f64()?;
     if args.f64 && !dtype_f64 {
         return Err(Error::invalid(
             "--f64",
@@ -652,136 +376,38 @@ fn replay_source(path: &Path, args: &RunArgs) -> Result<ReplaySource> {
         ));
     }
     Ok(ReplaySource {
-        dump,
+        run,
         config,
         dtype_f64,
-        recorded,
     })
 }
 
-fn check_replay_inputs(
-    src: &ReplaySource,
-    path: &Path,
-    image_hash: &str,
-    mesh_hash: &str,
-) -> Result<()> {
-    for (flag, key, got) in [
-        ("--image", "image_fnv1a64", image_hash),
-        ("--mesh", "mesh_fnv1a64", mesh_hash),
-    ] {
-        match src.dump.meta.get(key).and_then(Value::as_str) {
-            Some(want) if want != got => {
-                let was = src
-                    .dump
-                    .meta
-                    .get(&flag[2..])
-                    .and_then(Value::as_str)
-                    .unwrap_or("?");
-                return Err(Error::invalid(
-                    flag,
-                    format!(
-                        "its content (FNV-1a {got}) differs from the one {} was run on \
-                         ({was}, FNV-1a {want})",
-                        path.display()
-                    ),
-                ));
-            }
-            Some(_) => {}
-            None => eprintln!(
-                "warning: {} records no {key}: cannot check that {flag} is the one it was run on",
-                path.display()
-            ),
-        }
-    }
-    Ok(())
-}
-
-/// The oracle's target K must be reachable: the loop scales fx and fy
-/// together and never moves the principal point (paper profile: the
-/// processed image's centre; release: `--K`'s). Compared in the input
-/// frame: a principal point more than 1 % of the image size away, or an
-/// fy/fx more than 1 % off, is an error; smaller differences (the release
-/// preprocessing's rounding moves the centre by up to a pixel and changes
-/// fy/fx by a fraction of a percent) are a warning: the oracle reaches the
-/// target pose and fx, and the final K keeps the run's principal point and
-/// fy/fx.
-fn check_oracle_k(
-    k_target: &Intrinsics<f64>,
-    k0_input: &Intrinsics<f64>,
-    input_hw: (usize, usize),
-) -> Result<()> {
-    let size = input_hw.0.max(input_hw.1) as f64;
-    let ratio = |k: &Intrinsics<f64>| k.fy / k.fx;
-    let dr = (ratio(k_target) / ratio(k0_input) - 1.0).abs();
-    let dc = (k_target.cx - k0_input.cx)
-        .abs()
-        .max((k_target.cy - k0_input.cy).abs());
-    if dr > 0.01 {
-        return Err(Error::invalid(
-            "--oracle-K",
-            format!(
-                "fy/fx = {} differs from the run's {} by more than 1 % (fx and fy are scaled \
-                 together: the oracle cannot reach it)",
-                ratio(k_target),
-                ratio(k0_input)
-            ),
-        ));
-    }
-    if dc > 0.01 * size {
-        return Err(Error::invalid(
-            "--oracle-K",
-            format!(
-                "principal point ({}, {}) is {dc:.3} px from the run's ({:.3}, {:.3}), which the \
-                 loop never changes (paper profile: the image centre; release: --K's): the \
-                 oracle cannot reach it",
-                k_target.cx, k_target.cy, k0_input.cx, k0_input.cy
-            ),
-        ));
-    }
-    if dr > 1e-9 || dc > 1e-6 {
-        eprintln!(
-            "warning: --oracle-K ({}, {}, {}, {}) is not reachable exactly: the loop keeps its \
-             principal point ({:.4}, {:.4}) and fy/fx = {:.6} (input frame); the oracle reaches \
-             the target pose and fx",
-            k_target.fx,
-            k_target.fy,
-            k_target.cx,
-            k_target.cy,
-            k0_input.cx,
-            k0_input.cy,
-            ratio(k0_input)
-        );
-    }
-    Ok(())
-}
-
 /// Everything resolved from the command line before the loop runs.
-struct Prepared {
+struct Prepared<'a> {
     cfg: Config,
     dtype_f64: bool,
     original: Picture,
-    picture: Picture,
-    map: FrameMap,
-    k_given: Intrinsics<f64>,
+    processed: Processed,
     bbox_input: BBox<f64>,
     bbox: BBox<f64>,
     replay: Option<ReplaySource>,
-    image_hash: String,
-    mesh_hash: String,
+    inputs: RunInputs<'a>,
 }
 
-fn run_typed<T: Real + IntoDumpData>(args: &RunArgs, prep: Prepared) -> Result<i32> {
+fn run_typed<T: Real + IntoDumpData>(args: &RunArgs, prep: Prepared<'_>) -> Result<i32> {
     let Prepared {
         cfg,
         original,
-        picture,
-        map,
-        k_given,
+        processed:
+            Processed {
+                picture,
+                k: k_given,
+                map,
+            },
         bbox_input,
         bbox,
         replay,
-        image_hash,
-        mesh_hash,
+        inputs,
         ..
     } = prep;
     let gt_input = match (&args.gt_pose, &args.gt_k, &args.oracle_pose, &args.oracle_k) {
@@ -810,13 +436,7 @@ fn run_typed<T: Real + IntoDumpData>(args: &RunArgs, prep: Prepared) -> Result<i
     let recorded = match (&args.points, &replay) {
         (Some(p), _) => Some(crate::pipeline::MeshPoints::<T>::from_file(p)?),
         (None, Some(src)) => {
-            let origin = args
-                .replay
-                .as_deref()
-                .unwrap_or(Path::new("--replay"))
-                .display()
-                .to_string();
-            crate::pipeline::MeshPoints::<T>::from_dump(&src.dump, &origin)?
+            crate::pipeline::MeshPoints::<T>::from_dump(&src.run.dump, &src.run.origin)?
         }
         _ => None,
     };
@@ -824,7 +444,7 @@ fn run_typed<T: Real + IntoDumpData>(args: &RunArgs, prep: Prepared) -> Result<i
         Some(p) => p,
         None => {
             let db = match &args.mesh_db {
-                Some(d) => mesh_database(d)?,
+                Some(d) => crate::pipeline::mesh_database(d)?,
                 None => Vec::new(),
             };
             crate::pipeline::MeshPoints::<T>::for_run(
@@ -855,21 +475,18 @@ fn run_typed<T: Real + IntoDumpData>(args: &RunArgs, prep: Prepared) -> Result<i
             Some(s) => parse_k("--oracle-K", s)?,
             None => return Err(Error::invalid("--oracle-K", "required with --oracle-pose")),
         };
-        let target_k = map.k(&target_k_input);
-        let (_, k0) = crate::stages::init::initial_theta::<T>(
-            &cfg,
-            &obs.bbox,
-            &obs.k,
-            (picture.height, picture.width),
-            &pipe.init_points,
-        )?;
-        check_oracle_k(&target_k_input, &map.k_inv(&k0.cast()), map.input_hw)?;
         (
             PredictorChoice::Oracle,
-            Some((target_pose.cast(), target_k.cast())),
+            Some(oracle_target(
+                &pipe,
+                &obs,
+                &map,
+                target_pose,
+                target_k_input,
+            )?),
         )
     } else if let Some(src) = replay {
-        (PredictorChoice::Replay(Arc::new(src.dump)), None)
+        (PredictorChoice::Replay(Arc::new(src.run.dump)), None)
     } else {
         let (Some(c), Some(r)) = (&args.coarse, &args.refiner) else {
             return Err(Error::invalid(
@@ -883,24 +500,7 @@ fn run_typed<T: Real + IntoDumpData>(args: &RunArgs, prep: Prepared) -> Result<i
         )
     };
     let mut predictor: Box<dyn Predictor<T>> = choice.make(target, 0)?;
-    let annotate = |dump: &mut Dump| {
-        for (key, v) in [
-            ("image", json!(args.image.display().to_string())),
-            ("mesh", json!(args.mesh.display().to_string())),
-            ("image_fnv1a64", json!(image_hash)),
-            ("mesh_fnv1a64", json!(mesh_hash)),
-            (
-                "frames",
-                json!({
-                    "input_hw": [map.input_hw.0, map.input_hw.1],
-                    "processed_hw": [map.processed_hw.0, map.processed_hw.1],
-                    "note": "every tensor is in the processed frame",
-                }),
-            ),
-        ] {
-            dump.meta.insert(key.into(), v);
-        }
-    };
+    let annotate = |dump: &mut Dump| inputs.annotate(dump, &map);
     let mut result = match pipe.run_partial(&obs, predictor.as_mut()) {
         Ok(r) => r,
         Err(failure) => {
@@ -930,15 +530,15 @@ fn run_typed<T: Real + IntoDumpData>(args: &RunArgs, prep: Prepared) -> Result<i
     }
     let pred_input = (result.pose.cast::<f64>(), map.k_inv(&result.k.cast()));
     if let Some(o) = &args.overlay {
-        write_overlay(
-            o,
+        prediction_panel(
             &original,
             &renderer,
-            pred_input,
-            &bbox_input,
             cfg.render_offset,
+            &bbox_input,
             gt_input,
-        )?;
+            pred_input,
+        )?
+        .save_png(o)?;
     }
     if args.json {
         println!(
@@ -1039,7 +639,7 @@ fn check_box_in_image(bbox: &BBox<f64>, w: usize, h: usize) -> Result<()> {
     Ok(())
 }
 
-fn prepare(args: &RunArgs) -> Result<Prepared> {
+fn prepare(args: &RunArgs) -> Result<Prepared<'_>> {
     let mut inputs: Vec<(&str, &Path)> = vec![("--image", &args.image), ("--mesh", &args.mesh)];
     for (flag, p) in [
         ("--replay", &args.replay),
@@ -1095,32 +695,32 @@ fn prepare(args: &RunArgs) -> Result<Prepared> {
             ));
         }
         if let (Some(src), Some(p)) = (&replay, &args.replay) {
-            if n + cfg.n_coarse > src.recorded {
+            if n + cfg.n_coarse > src.run.recorded {
                 return Err(Error::invalid(
                     "--iterations",
                     format!(
                         "{n} refiner iterations, but {} holds network outputs for {} iterations \
                          ({} coarse + {} refiner): give --iterations {} or fewer, or leave it out",
                         p.display(),
-                        src.recorded,
-                        cfg.n_coarse.min(src.recorded),
-                        src.recorded.saturating_sub(cfg.n_coarse),
-                        src.recorded.saturating_sub(cfg.n_coarse)
+                        src.run.recorded,
+                        cfg.n_coarse.min(src.run.recorded),
+                        src.run.recorded.saturating_sub(cfg.n_coarse),
+                        src.run.recorded.saturating_sub(cfg.n_coarse)
                     ),
                 ));
             }
         }
         cfg.n_refiner = n;
     } else if let Some(src) = &replay {
-        if src.recorded < cfg.n_coarse + cfg.n_refiner {
+        if src.run.recorded < cfg.n_coarse + cfg.n_refiner {
             // A dump of a run that stopped early: replay what it has.
             eprintln!(
                 "warning: {} holds outputs for {} of its {} iterations; replaying those",
                 args.replay.as_deref().unwrap_or(Path::new("?")).display(),
-                src.recorded,
+                src.run.recorded,
                 cfg.n_coarse + cfg.n_refiner
             );
-            cfg.n_refiner = src.recorded.saturating_sub(cfg.n_coarse);
+            cfg.n_refiner = src.run.recorded.saturating_sub(cfg.n_coarse);
         }
     }
     if (cfg.n_coarse + cfg.n_refiner) as u64 > max_iter {
@@ -1149,35 +749,29 @@ fn prepare(args: &RunArgs) -> Result<Prepared> {
         None => Intrinsics::new(cfg.f0, cfg.f0, w0 as f64 / 2.0, h0 as f64 / 2.0),
     };
     check_box_in_image(&bbox_input, w0, h0)?;
-    let image_hash = picture_hash(&original);
-    let mesh_hash = file_hash(&args.mesh)?;
-    if let (Some(src), Some(p)) = (&replay, &args.replay) {
-        check_replay_inputs(src, p, &image_hash, &mesh_hash)?;
-    }
-    let target = cfg.full_image_size();
-    let (picture, map, k_given) = if (h0, w0) != target {
-        // SPEC 6 preprocessing to the dataset's full-image size; boxes and
-        // the other intrinsics follow the same affine map as K.
-        let pre = crate::stages::preprocess::release_preprocess(&original, None, &k_input, target)?;
-        let map = FrameMap::from_k(&k_input, &pre.k, (h0, w0), target);
-        // --K itself takes the preprocessing's own (float32) values.
-        (pre.image, map, pre.k)
-    } else {
-        (original.clone(), FrameMap::identity((h0, w0)), k_input)
+    let inputs = RunInputs {
+        image: &args.image,
+        mesh: &args.mesh,
+        image_hash: original.fnv1a64_hex(),
+        mesh_hash: crate::io::fs::file_fnv1a64_hex(&args.mesh)?,
     };
-    let bbox = map.bbox(&bbox_input);
+    if let (Some(src), Some(p)) = (&replay, &args.replay) {
+        inputs.check_recorded(&src.run.dump, p)?;
+    }
+    // SPEC 6 preprocessing to the dataset's full-image size; --K takes the
+    // preprocessing's own (float32) values, the boxes and other intrinsics
+    // the same affine map.
+    let processed = to_processed_frame(&original, &k_input, cfg.full_image_size())?;
+    let bbox = processed.map.bbox(&bbox_input);
     Ok(Prepared {
         cfg,
         dtype_f64,
         original,
-        picture,
-        map,
-        k_given,
+        processed,
         bbox_input,
         bbox,
         replay,
-        image_hash,
-        mesh_hash,
+        inputs,
     })
 }
 

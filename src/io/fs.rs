@@ -102,6 +102,14 @@ pub fn read_text(path: &Path) -> Result<String> {
     read_text_bounded_by(path, Limits::global().max_file_bytes)
 }
 
+/// FNV-1a 64 of a file's bytes (read bounded by the global
+/// `max_file_bytes`), as 16 hex digits: what a run's dump records as
+/// `mesh_fnv1a64` for its OBJ.
+pub fn file_fnv1a64_hex(path: &Path) -> Result<String> {
+    let b = read_file_bounded_by(path, Limits::global().max_file_bytes)?;
+    Ok(format!("{:016x}", crate::base::rng::fnv1a64(&b)))
+}
+
 /// The folder a path's file lives in (`.` for a bare file name).
 fn parent_dir(path: &Path) -> PathBuf {
     match path.parent() {

@@ -14,14 +14,20 @@
 //!
 //! Architecture invariant: data flows one way; an iteration reads only the
 //! previous iteration's `(TCO, K)` and the fixed inputs.
+//!
+//! A run on one image of another size than the dataset's goes through
+//! [`frames`] (the input and processed frames, and the results back), and
+//! records its inputs through [`inputs`] (what a replay checks).
 
+pub mod frames;
+pub mod inputs;
 mod points;
 mod predictors;
 mod results;
 mod run;
 
 pub use crate::dump::names::DumpLevel;
-pub use points::MeshPoints;
+pub use points::{mesh_database, MeshPoints};
 pub use predictors::{
     IterationInput, NetworkPredictor, OraclePredictor, Prediction, Predictor, ReplayPredictor,
 };

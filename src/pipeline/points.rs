@@ -241,3 +241,49 @@ impl<T: Real> MeshPoints<T> {
         })
     }
 }
+
+/// The OBJ files of a mesh database for [`MeshPoints::for_run`] (`--mesh-db`):
+/// a folder's `.obj` files (recursively, sorted by path) or a list file's
+/// lines (relative to the list's folder; blank lines and `#` comments
+/// skipped). Empty is an error; the count is bounded by
+/// `max_dataset_samples`.
+pub fn mesh_database(path: &Path) -> Result<Vec<PathBuf>> {
+    let mut out = Vec::new();
+    if path.is_dir() {
+        fn walk(d: &Path, out: &mut Vec<PathBuf>) -> Result<()> {
+            for e in std::fs::read_dir(d).map_err(|e| Error::io(d, e))? {
+                let p = e.map_err(|e| Error::io(d, e))?.path();
+                if p.is_dir() {
+                    walk(&p, out)?;
+                } else if p.extension().is_some_and(|x| x.eq_ignore_ascii_case("obj")) {
+                    out.push(p);
+                }
+            }
+            Ok(())
+        }
+        walk(path, &mut out)?;
+        out.sort();
+    } else {
+        let text = crate::io::fs::read_text(path)?;
+        let base = path.parent().map(Path::to_path_buf).unwrap_or_default();
+        out = text
+            .lines()
+            .map(str::trim)
+            .filter(|l| !l.is_empty() && !l.starts_with('#'))
+            .map(|l| base.join(l))
+            .collect();
+    }
+    if out.is_empty() {
+        return Err(Error::invalid(
+            "--mesh-db",
+            format!("{}: no OBJ files", path.display()),
+        ));
+    }
+    let max = crate::base::limits::Limits::global().max_dataset_samples;
+    crate::base::limits::Limits::check(
+        format!("--mesh-db {}: meshes", path.display()),
+        max,
+        out.len() as u64,
+    )?;
+    Ok(out)
+}
