@@ -17,8 +17,8 @@ use crate::eval::files::{merge_shards, write_outputs};
 use crate::eval::meshes::{MeshDb, MeshLocator};
 use crate::eval::outdir::OutDir;
 use crate::eval::predictions::read_predictions;
-use crate::eval::predictor::{PredictorChoice, PredictorKind};
-use crate::eval::run::{run_dataset, RunOptions};
+use crate::eval::predictor::PredictorKind;
+use crate::eval::run::{eval_config, run_dataset_as, PredictorSpec};
 use crate::eval::scoring::{score_predictions, EvalResults};
 use crate::eval::shard::parse_shard;
 use crate::eval::tables::table_markdown;
@@ -193,15 +193,7 @@ fn finish(
 
 /// The configuration of a pipeline run from the arguments.
 fn run_config(a: &EvalArgs, kind: DsKind) -> Result<Config> {
-    let mut config = match a.profile {
-        // Evaluation takes each mesh's own vertex list (the released
-        // MeshDataBase points are not wired into eval yet).
-        ProfileArg::Release | ProfileArg::ReleaseSingleImage => Config {
-            mesh_points: crate::base::config::MeshPointsSource::MeshVertices,
-            ..Config::new(a.profile.into(), kind)
-        },
-        ProfileArg::Paper => Config::paper(kind),
-    };
+    let mut config = eval_config(a.profile.into(), kind);
     if let Some(n) = a.iterations {
         config.n_refiner = n;
     }
@@ -224,8 +216,7 @@ fn run_config(a: &EvalArgs, kind: DsKind) -> Result<Config> {
     Ok(config)
 }
 
-/// Run the pipeline over `ds` with the predictor the arguments name
-/// (network: float32; oracle and noisy: float64).
+/// Run the pipeline over `ds` with the predictor the arguments name.
 fn run_pipeline(
     a: &EvalArgs,
     ds: &Dataset,
@@ -234,31 +225,17 @@ fn run_pipeline(
     shard: Option<(usize, usize)>,
 ) -> Result<EvalResults> {
     let config = run_config(a, kind)?;
-    let weights = match (&a.coarse, &a.refiner) {
-        (Some(c), Some(r)) => Some((c.as_path(), r.as_path())),
-        _ => None,
+    let spec = PredictorSpec {
+        kind: a.predictor,
+        sigma: a.sigma,
+        seed: a.seed,
+        weights: match (&a.coarse, &a.refiner) {
+            (Some(c), Some(r)) => Some((c.as_path(), r.as_path())),
+            _ => None,
+        },
+        net: a.arch.config(a.width_divisor as usize),
     };
-    let net_cfg = a.arch.config(a.width_divisor as usize);
-    if a.predictor == PredictorKind::Network {
-        let predictor =
-            PredictorChoice::<f32>::from_kind(a.predictor, a.sigma, a.seed, weights, &net_cfg)?;
-        let opts = RunOptions {
-            config,
-            predictor,
-            shard,
-            progress: !a.quiet,
-        };
-        return run_dataset::<f32>(ds, meshes, &opts);
-    }
-    let predictor =
-        PredictorChoice::<f64>::from_kind(a.predictor, a.sigma, a.seed, weights, &net_cfg)?;
-    let opts = RunOptions {
-        config,
-        predictor,
-        shard,
-        progress: !a.quiet,
-    };
-    run_dataset::<f64>(ds, meshes, &opts)
+    run_dataset_as(ds, meshes, config, &spec, shard, !a.quiet)
 }
 
 /// The files the run reads (an output folder may not be or hold one).

@@ -4,6 +4,7 @@
 //! the GT box, and `Acc_D` scores it, as the released code scores its
 //! detector's box.
 
+use std::path::Path;
 use std::sync::Arc;
 
 use rayon::prelude::*;
@@ -12,7 +13,7 @@ use crate::dump::IntoDumpData;
 use crate::eval::datasets::{Dataset, Sample};
 use crate::eval::meshes::MeshDb;
 use crate::eval::metrics::{image_errors, EvalCase};
-use crate::eval::predictor::PredictorChoice;
+use crate::eval::predictor::{PredictorChoice, PredictorKind};
 use crate::eval::progress::Progress;
 use crate::eval::scoring::{
     check_nonempty, split_results, EvalResults, FailureReason, ImageFailure, ImageResult,
@@ -20,8 +21,9 @@ use crate::eval::scoring::{
 use crate::eval::shard::shard_indices;
 use crate::io::picture::Picture;
 use crate::pipeline::{DumpLevel, Observation, Pipeline};
+use crate::stages::network::ResNetConfig;
 use crate::stages::render::Renderer;
-use crate::{BBox, Config, Error, Intrinsics, Pose, Real, Result};
+use crate::{BBox, Config, DatasetKind, Error, Intrinsics, Pose, Profile, Real, Result};
 
 /// Options of [`run_dataset`].
 pub struct RunOptions<T> {
@@ -165,4 +167,74 @@ where
         .collect();
     crate::eval::outdir::check_interrupted("eval")?;
     Ok(split_results(&ds.name, out))
+}
+
+/// The configuration of an evaluation run with `profile` on a `dataset`
+/// family: the profile's preset, except that evaluation takes each mesh's
+/// own vertex list (the released `MeshDataBase` points are not wired into
+/// eval yet).
+pub fn eval_config(profile: Profile, dataset: DatasetKind) -> Config {
+    Config {
+        mesh_points: crate::base::config::MeshPointsSource::MeshVertices,
+        ..Config::new(profile, dataset)
+    }
+}
+
+/// A predictor named by its kind, before its precision is chosen (see
+/// [`run_dataset_as`]).
+#[derive(Debug, Clone)]
+pub struct PredictorSpec<'a> {
+    /// Which predictor.
+    pub kind: PredictorKind,
+    /// Noise std of the noisy predictor.
+    pub sigma: f64,
+    /// Seed of the noisy predictor.
+    pub seed: u64,
+    /// Coarse and refiner weight files (the network predictor).
+    pub weights: Option<(&'a Path, &'a Path)>,
+    /// Their network layout.
+    pub net: ResNetConfig,
+}
+
+/// [`run_dataset`] with the predictor `spec` names, in its precision: the
+/// network in float32, like the released code; the oracle and the noisy
+/// predictor in float64.
+pub fn run_dataset_as(
+    ds: &Dataset,
+    meshes: &MeshDb,
+    config: Config,
+    spec: &PredictorSpec<'_>,
+    shard: Option<(usize, usize)>,
+    progress: bool,
+) -> Result<EvalResults> {
+    if spec.kind == PredictorKind::Network {
+        let predictor = PredictorChoice::<f32>::from_kind(
+            spec.kind,
+            spec.sigma,
+            spec.seed,
+            spec.weights,
+            &spec.net,
+        )?;
+        let opts = RunOptions {
+            config,
+            predictor,
+            shard,
+            progress,
+        };
+        return run_dataset::<f32>(ds, meshes, &opts);
+    }
+    let predictor = PredictorChoice::<f64>::from_kind(
+        spec.kind,
+        spec.sigma,
+        spec.seed,
+        spec.weights,
+        &spec.net,
+    )?;
+    let opts = RunOptions {
+        config,
+        predictor,
+        shard,
+        progress,
+    };
+    run_dataset::<f64>(ds, meshes, &opts)
 }
