@@ -234,7 +234,7 @@ fn stack_input<T: Real>(
     render: &crate::stages::render::RenderOutput,
 ) -> Result<Tensor<T>> {
     let (h, w) = (render.height, render.width);
-    let render_chw = render.rgb_chw::<T>();
+    let render_chw = render.image.to_tensor::<T>();
     let mut input = Vec::with_capacity(6 * h * w);
     input.extend_from_slice(crop.data());
     input.extend_from_slice(render_chw.data());
@@ -582,7 +582,7 @@ impl<T: Real + IntoDumpData> Pipeline<T> {
             d.push(
                 &iter_name(index, IterTensor::Render),
                 &[3, net_h, net_w],
-                || render.rgb_planes(),
+                || render.image.to_planes(),
             );
         }
         if self.dump_level >= DumpLevel::Full {
