@@ -63,8 +63,8 @@ fn split(data: &[u8], n: usize) -> Vec<&[u8]> {
 
 /// OBJ loading: `OBJ [SEP MTL [SEP TEXTURE]]`; the MTL is offered under the
 /// names `m.mtl` and `model.mtl`, the texture under `t.png`, `t.jpg` and
-/// `texture.png`. Runs [`Mesh::load_obj_from_bytes`] (with and without the
-/// texture fallback) and, on success, re-validates the mesh.
+/// `texture.png`. Runs [`Mesh::load_obj_from_bytes`] (strict materials,
+/// then the default lenient ones) and, on success, re-validates the mesh.
 pub fn obj(data: &[u8]) -> Result<()> {
     let parts = split(data, 3);
     let mtl = parts.get(1).copied().unwrap_or(b"");
@@ -73,12 +73,12 @@ pub fn obj(data: &[u8]) -> Result<()> {
     let texs = [("t.png", tex), ("t.jpg", tex), ("texture.png", tex)];
     let l = fuzz_limits();
     let mut opts = LoadOptions {
-        texture_fallback_to_kd: false,
+        strict_materials: true,
         max_triangles: l.max_triangles as usize,
         max_texture_pixels: l.max_texture_pixels,
     };
     let first = Mesh::load_obj_from_bytes(parts[0], &mtls, &texs, &opts, "fuzz.obj");
-    opts.texture_fallback_to_kd = true;
+    opts.strict_materials = false;
     let m = Mesh::load_obj_from_bytes(parts[0], &mtls, &texs, &opts, "fuzz.obj")?;
     m.validate()?;
     first.map(|_| ())
@@ -264,6 +264,7 @@ pub fn cli_numbers(data: &[u8]) -> Result<()> {
         mask: None,
         ids: None,
         force: false,
+        strict_materials: false,
         texture_fallback: false,
     };
     p::render_params(&args)?;

@@ -55,6 +55,18 @@ pub enum Error {
         #[source]
         source: std::io::Error,
     },
+    /// A mesh's MTL file or texture is missing or unusable while materials
+    /// are strict (`LoadOptions::strict_materials`, `--strict-materials`);
+    /// by default such a mesh loads with the default colour and a warning.
+    #[error("{mesh}: {detail} (strict materials; without --strict-materials the mesh renders with the default colour)")]
+    Material {
+        /// The OBJ file (or input) name.
+        mesh: String,
+        /// The missing or unusable MTL file or texture.
+        file: PathBuf,
+        /// What is wrong with it (naming `file`).
+        detail: String,
+    },
     /// A file's content is malformed.
     #[error("{path}: {detail}")]
     Format {

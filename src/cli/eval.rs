@@ -93,6 +93,17 @@ pub struct EvalArgs {
     /// OUT/demo_dataset.
     #[arg(long, conflicts_with_all = ["pix3d", "cars"], value_parser = clap::value_parser!(u64).range(1..))]
     pub demo: Option<u64>,
+    /// A mesh whose MTL file or texture is missing or unusable is an error
+    /// (exit 2) naming the file. Without it (the default, as PyBullet and
+    /// trimesh load such meshes) it renders with the material's Kd, else
+    /// white, and one warning names the file.
+    #[arg(long)]
+    pub strict_materials: bool,
+    /// No effect, kept so that older command lines still run: missing MTL
+    /// files and textures fall back to the default colour by default (see
+    /// --strict-materials).
+    #[arg(long, conflicts_with = "strict_materials")]
+    pub texture_fallback: bool,
     /// Write SVG plots into OUT/plots.
     #[arg(long)]
     pub plots: bool,
@@ -322,7 +333,8 @@ pub fn run(a: EvalArgs) -> Result<i32> {
             (prepare()?, d)
         }
     };
-    let meshes = MeshDb::for_samples(&ds.root, &ds.samples, &loc);
+    let opts = crate::io::mesh::LoadOptions::with_strict_materials(a.strict_materials);
+    let meshes = MeshDb::for_samples(&ds.root, &ds.samples, &loc, &opts)?;
     let res = match &a.predictions {
         Some(p) => {
             let preds = read_predictions(p)?;

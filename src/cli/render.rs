@@ -50,8 +50,16 @@ pub struct RenderArgs {
     /// Overwrite existing outputs.
     #[arg(long)]
     pub force: bool,
-    /// Fall back to Kd when a texture is missing or unreadable.
+    /// A missing MTL file or a missing or unusable texture is an error
+    /// (exit 2) naming the file. Without it (the default, as PyBullet and
+    /// trimesh load such meshes) the mesh renders with the material's Kd,
+    /// else white, and one warning names the file.
     #[arg(long)]
+    pub strict_materials: bool,
+    /// No effect, kept so that older command lines still run: missing MTL
+    /// files and textures fall back to the default colour by default (see
+    /// --strict-materials).
+    #[arg(long, conflicts_with = "strict_materials")]
     pub texture_fallback: bool,
 }
 
@@ -194,10 +202,7 @@ fn execute(a: &RenderArgs) -> Result<RenderOutput> {
         .collect();
     crate::io::fs::check_input_file("--mesh", &a.mesh)?;
     check_outputs(&named, &[("--mesh", a.mesh.as_path())], a.force)?;
-    let opts = LoadOptions {
-        texture_fallback_to_kd: a.texture_fallback,
-        ..LoadOptions::default()
-    };
+    let opts = LoadOptions::with_strict_materials(a.strict_materials);
     let mesh = Mesh::load_obj(&a.mesh, &opts)?;
     let r = Renderer::new(Arc::new(mesh))?;
     let out = r.render(&rp)?;

@@ -172,9 +172,17 @@ pub struct RunArgs {
         requires = "gt_pose"
     )]
     pub gt_k: Option<String>,
-    /// A missing MTL file or texture renders with the default colour (Kd,
-    /// else white) and prints one warning naming the file.
+    /// A missing MTL file or a missing or unusable texture (of --mesh, or
+    /// an MTL file or texture of a --mesh-db mesh) is an error (exit 2)
+    /// naming the file. Without it (the default, as PyBullet and trimesh
+    /// load such meshes) the mesh renders with the material's Kd, else
+    /// white, and one warning names the file.
     #[arg(long)]
+    pub strict_materials: bool,
+    /// No effect, kept so that older command lines still run: missing MTL
+    /// files and textures fall back to the default colour by default (see
+    /// --strict-materials).
+    #[arg(long, conflicts_with = "strict_materials")]
     pub texture_fallback: bool,
     /// Where the mesh points come from (docs/spec.md 2; default: the
     /// profile's, release-trimesh for the release profiles, mesh-vertices
@@ -449,14 +457,6 @@ pub fn result_json<T: Real>(r: &RunResult<T>, map: &FrameMap) -> Value {
     o.insert("TCO".into(), pose(&r.pose));
     put_k(&mut o, &r.k, true);
     Value::Object(o)
-}
-
-/// Mesh loading options of `run` (`--texture-fallback`).
-pub fn load_options(texture_fallback: bool) -> LoadOptions {
-    LoadOptions {
-        texture_fallback_to_kd: texture_fallback,
-        ..LoadOptions::default()
-    }
 }
 
 /// Load the mesh with `opts` and build its renderer.
@@ -791,20 +791,8 @@ fn run_typed<T: Real + IntoDumpData>(args: &RunArgs, prep: Prepared) -> Result<i
         }
         _ => None,
     };
-    let renderer = load_renderer_with(&args.mesh, &load_options(args.texture_fallback)).map_err(
-        |e| match e {
-            Error::Format { path, mut detail }
-                if !args.texture_fallback && detail.contains("MTL file") =>
-            {
-                detail.push_str(
-                    " (--texture-fallback loads the mesh with the default colour, as PyBullet \
-                     and trimesh do)",
-                );
-                Error::Format { path, detail }
-            }
-            e => e,
-        },
-    )?;
+    let load_opts = LoadOptions::with_strict_materials(args.strict_materials);
+    let renderer = load_renderer_with(&args.mesh, &load_opts)?;
     // The points (docs/spec.md 2): from --points, from the replayed dump
     // when it records them, else by the configuration's rule.
     let recorded = match (&args.points, &replay) {
@@ -827,6 +815,15 @@ fn run_typed<T: Real + IntoDumpData>(args: &RunArgs, prep: Prepared) -> Result<i
                 Some(d) => mesh_database(d)?,
                 None => Vec::new(),
             };
+            // The database's other meshes follow the same material policy
+            // (their points are read by the release's rules, which skip a
+            // missing MTL file).
+            let uses_db = cfg.mesh_points == crate::base::config::MeshPointsSource::ReleaseTrimesh;
+            for p in db.iter().filter(|_| uses_db) {
+                if !(p == &args.mesh || crate::io::fs::same_file(p, &args.mesh)) {
+                    Mesh::check_materials(p, &load_opts)?;
+                }
+            }
             crate::pipeline::MeshPoints::<T>::for_run(
                 &cfg,
                 renderer.mesh(),

@@ -35,9 +35,16 @@ pub struct SynthArgs {
     /// Replace an earlier focalpose output folder at --out.
     #[arg(long)]
     pub force: bool,
-    /// A missing MTL file or texture renders with the default colour (Kd,
-    /// else white) and is not copied; one warning names the file.
+    /// A missing MTL file or a missing or unusable texture is an error
+    /// (exit 2) naming the file. Without it (the default) the mesh renders
+    /// with the material's Kd, else white, the missing file is not copied,
+    /// and one warning names it.
     #[arg(long)]
+    pub strict_materials: bool,
+    /// No effect, kept so that older command lines still run: missing MTL
+    /// files and textures fall back to the default colour by default (see
+    /// --strict-materials).
+    #[arg(long, conflicts_with = "strict_materials")]
     pub texture_fallback: bool,
 }
 
@@ -107,10 +114,7 @@ pub fn run(a: SynthArgs) -> Result<i32> {
         .transpose()?;
     let inputs: Vec<&std::path::Path> = meshes.iter().map(|m| m.obj.as_path()).collect();
     let out = OutDir::prepare("--out", &a.out, a.force, &inputs)?;
-    let opts = crate::io::mesh::LoadOptions {
-        texture_fallback_to_kd: a.texture_fallback,
-        ..crate::io::mesh::LoadOptions::default()
-    };
+    let opts = crate::io::mesh::LoadOptions::with_strict_materials(a.strict_materials);
     let scenes = sample_scenes(&meshes, a.n as usize, a.seed, shard, &opts)?;
     if scenes.is_empty() {
         eprintln!("shard has no scenes");

@@ -89,14 +89,18 @@ impl MeshDb {
         }
     }
 
-    /// Every mesh `samples` use, located by `locator` under `root`, loaded in
-    /// parallel over distinct meshes (textures fall back to `Kd`). A mesh
-    /// that fails to load is recorded with its error, not returned as one.
-    pub fn for_samples(root: &Path, samples: &[Sample], locator: &MeshLocator) -> MeshDb {
-        let opts = LoadOptions {
-            texture_fallback_to_kd: true,
-            ..LoadOptions::default()
-        };
+    /// Every mesh `samples` use, located by `locator` under `root`, loaded
+    /// with `opts` in parallel over distinct meshes. A mesh that fails to
+    /// load is recorded with its error (the images using it fail with it),
+    /// except a material error under `opts.strict_materials`
+    /// ([`Error::Material`]): that is bad input, returned (the first in
+    /// sample order).
+    pub fn for_samples(
+        root: &Path,
+        samples: &[Sample],
+        locator: &MeshLocator,
+        opts: &LoadOptions,
+    ) -> Result<MeshDb> {
         let mut ids: Vec<(String, PathBuf)> = Vec::new();
         let mut seen = HashSet::new();
         for s in samples {
@@ -108,7 +112,7 @@ impl MeshDb {
             .into_par_iter()
             .map(|(id, p)| {
                 let m = if p.exists() {
-                    Mesh::load_obj(&p, &opts)
+                    Mesh::load_obj(&p, opts)
                 } else {
                     Err(Error::Missing {
                         what: format!("file {}", p.display()),
@@ -117,19 +121,20 @@ impl MeshDb {
                 (id, p, m)
             })
             .collect();
-        let mut db = MeshDb::new(opts);
+        let mut db = MeshDb::new(opts.clone());
         for (id, p, m) in loaded {
             match m {
                 Ok(m) => {
                     db.entries.insert(id.clone(), Entry::new(Arc::new(m)));
                     db.paths.insert(id, p);
                 }
+                Err(e @ Error::Material { .. }) => return Err(e),
                 Err(e) => {
                     db.failed.insert(id, Arc::new(e));
                 }
             }
         }
-        db
+        Ok(db)
     }
 
     /// From already loaded meshes (renderers built on first use).

@@ -83,12 +83,15 @@ pub struct Mesh {
 /// Options and resource limits for [`Mesh::load_obj`].
 #[derive(Debug, Clone, PartialEq)]
 pub struct LoadOptions {
-    /// A missing or undecodable `map_Kd` texture falls back to the material's
-    /// `Kd`, and a missing MTL file leaves its materials undefined (their
-    /// triangles render white, SPEC 4.4), each with one warning on stderr
-    /// naming the file, instead of being an error (PyBullet and trimesh load
-    /// such meshes). Resource limits are errors either way.
-    pub texture_fallback_to_kd: bool,
+    /// Materials as real loaders (PyBullet, trimesh) handle them, the
+    /// default (`false`): a missing MTL file leaves its materials undefined
+    /// (their triangles render white, SPEC 4.4) and a missing or
+    /// undecodable `map_Kd` texture falls back to the material's `Kd` (else
+    /// white), each with one warning on stderr naming the file
+    /// ([`warn_material_once`]). `true` (`--strict-materials`) makes either
+    /// an [`Error::Material`] naming the file. Resource limits are errors
+    /// either way.
+    pub strict_materials: bool,
     /// Largest accepted triangle count (after triangulation).
     pub max_triangles: usize,
     /// Largest accepted texture size, in texels (checked before decoding).
@@ -96,16 +99,100 @@ pub struct LoadOptions {
 }
 
 impl Default for LoadOptions {
-    /// No fallback; triangle and texel limits from [`Limits::global`]
-    /// (defaults 20 M triangles, 64 M texels).
+    /// Lenient materials (warnings, not errors); triangle and texel limits
+    /// from [`Limits::global`] (defaults 20 M triangles, 64 M texels).
     fn default() -> Self {
         let l = Limits::global();
         LoadOptions {
-            texture_fallback_to_kd: false,
+            strict_materials: false,
             max_triangles: usize::try_from(l.max_triangles).unwrap_or(usize::MAX),
             max_texture_pixels: l.max_texture_pixels,
         }
     }
+}
+
+impl LoadOptions {
+    /// The defaults with `strict_materials` set as given.
+    pub fn with_strict_materials(strict: bool) -> Self {
+        LoadOptions {
+            strict_materials: strict,
+            ..LoadOptions::default()
+        }
+    }
+}
+
+/// The key under which a material warning is printed once: the file as
+/// the file system resolves it (a missing file: its resolved folder and its
+/// name), so that `a/../b/x.mtl` and `b/x.mtl` are one file.
+fn warning_key(p: &Path) -> PathBuf {
+    if let Ok(c) = std::fs::canonicalize(p) {
+        return c;
+    }
+    match (p.parent(), p.file_name()) {
+        (Some(d), Some(n)) => {
+            let d = if d.as_os_str().is_empty() {
+                Path::new(".")
+            } else {
+                d
+            };
+            std::fs::canonicalize(d)
+                .map(|d| d.join(n))
+                .unwrap_or_else(|_| p.to_path_buf())
+        }
+        _ => p.to_path_buf(),
+    }
+}
+
+/// Print `message` as a warning on stderr unless a warning about the same
+/// mesh (`mesh`) and material file (`file`) was already printed by this
+/// process: a mesh loaded twice (`synth` samples then renders; `run` renders
+/// it and reads its `--mesh-db` points) warns once per missing file.
+pub fn warn_material_once(mesh: &Path, file: &Path, message: &str) {
+    use std::collections::HashSet;
+    use std::sync::{Mutex, OnceLock};
+    /// Bounded so that a long fuzzing session cannot grow it without end.
+    const MAX_KEYS: usize = 65_536;
+    static SEEN: OnceLock<Mutex<HashSet<(PathBuf, PathBuf)>>> = OnceLock::new();
+    let key = (warning_key(mesh), warning_key(file));
+    let first = {
+        let mut seen = SEEN
+            .get_or_init(|| Mutex::new(HashSet::new()))
+            .lock()
+            .unwrap_or_else(|e| e.into_inner());
+        if seen.contains(&key) {
+            false
+        } else {
+            if seen.len() < MAX_KEYS {
+                seen.insert(key);
+            }
+            true
+        }
+    };
+    if first {
+        eprintln!("warning: {message}");
+    }
+}
+
+/// A missing MTL file named by `mesh`: one warning (lenient) or an
+/// [`Error::Material`] (strict).
+fn missing_mtl(mesh: &str, mtl: &Path, source: &std::io::Error, strict: bool) -> Result<()> {
+    if strict {
+        return Err(Error::Material {
+            mesh: mesh.to_string(),
+            file: mtl.to_path_buf(),
+            detail: format!("MTL file {} not found ({source})", mtl.display()),
+        });
+    }
+    warn_material_once(
+        Path::new(mesh),
+        mtl,
+        &format!(
+            "{mesh}: MTL file {} not found ({source}); its materials render with the default \
+             colour (white)",
+            mtl.display()
+        ),
+    );
+    Ok(())
 }
 
 impl Mesh {
@@ -115,7 +202,8 @@ impl Mesh {
     /// single index).
     ///
     /// Errors: unreadable or malformed OBJ/MTL ([`Error::Format`] naming the
-    /// file), missing texture (unless `opts.texture_fallback_to_kd`), NaN or
+    /// file), a missing MTL file or unusable texture when
+    /// `opts.strict_materials` ([`Error::Material`]), NaN or
     /// infinite coordinates, out-of-range indices, no triangles, limits
     /// (file sizes are bounded by [`Limits::global`]).
     pub fn load_obj(path: &Path, opts: &LoadOptions) -> Result<Mesh> {
@@ -131,7 +219,35 @@ impl Mesh {
         let dir = path.parent().map(Path::to_path_buf).unwrap_or_default();
         let read_mtl = |p: &Path| read_file_bounded_by(&dir.join(p), max_bytes);
         let read_tex = |t: &Path| load_texture(&dir.join(t), opts.max_texture_pixels);
-        Self::load_obj_with(&obj, &name, opts, &read_mtl, &read_tex)
+        Self::load_obj_with(&obj, &name, &dir, opts, &read_mtl, &read_tex)
+    }
+
+    /// The material policy of [`Mesh::load_obj`] for an OBJ whose geometry
+    /// is read elsewhere (the `--mesh-db` meshes of `run`, whose points come
+    /// from [`crate::io::release_obj`]): its MTL files and `map_Kd` textures
+    /// are looked up (textures are not decoded: their colours are not used),
+    /// and a missing one is one warning naming it, or an [`Error::Material`]
+    /// under `opts.strict_materials`. Other errors as [`Mesh::load_obj`].
+    pub fn check_materials(path: &Path, opts: &LoadOptions) -> Result<()> {
+        let name = path.display().to_string();
+        let max_bytes = Limits::global().max_file_bytes;
+        let obj = read_file_bounded_by(path, max_bytes)?;
+        let dir = path.parent().map(Path::to_path_buf).unwrap_or_default();
+        let read_mtl = |p: &Path| read_file_bounded_by(&dir.join(p), max_bytes);
+        let (_, mats, mtl_dirs) = Self::parse_obj(&obj, &name, opts, &read_mtl)?;
+        let read_tex = |t: &Path| -> Result<Texture> {
+            let full = dir.join(t);
+            if full.is_file() {
+                // Present: a placeholder, never used.
+                Texture::new(1, 1, vec![0; 3])
+            } else {
+                Err(Error::io(
+                    full,
+                    std::io::Error::new(std::io::ErrorKind::NotFound, "texture not found"),
+                ))
+            }
+        };
+        Self::load_materials(&mats, &mtl_dirs, &name, &dir, opts, &read_tex).map(|_| ())
     }
 
     /// [`Mesh::load_obj`] from bytes in memory (the fuzzing entry point):
@@ -166,20 +282,22 @@ impl Mesh {
                 .ok_or_else(|| Error::io(p, missing("texture")))?;
             decode_texture(b, &t, opts.max_texture_pixels)
         };
-        Self::load_obj_with(obj, source, opts, &read_mtl, &read_tex)
+        Self::load_obj_with(obj, source, Path::new(""), opts, &read_mtl, &read_tex)
     }
 
     /// The shared loader: `read_mtl` and `read_tex` resolve `mtllib` and
-    /// `map_Kd` names (files or in-memory bytes).
+    /// `map_Kd` names (files or in-memory bytes) relative to `dir`, the
+    /// OBJ's folder (named in warnings and errors).
     fn load_obj_with(
         obj: &[u8],
         name: &str,
+        dir: &Path,
         opts: &LoadOptions,
         read_mtl: &dyn Fn(&Path) -> Result<Vec<u8>>,
         read_tex: &dyn Fn(&Path) -> Result<Texture>,
     ) -> Result<Mesh> {
         let (models, mats, mtl_dirs) = Self::parse_obj(obj, name, opts, read_mtl)?;
-        let materials = Self::load_materials(&mats, &mtl_dirs, name, opts, read_tex)?;
+        let materials = Self::load_materials(&mats, &mtl_dirs, name, dir, opts, read_tex)?;
         let mut geo = Geometry {
             any_uv: models.iter().any(|m| !m.mesh.texcoords.is_empty()),
             ..Geometry::default()
@@ -198,8 +316,8 @@ impl Mesh {
     }
 
     /// tobj's parse (triangulated, single index) with our MTL reader and
-    /// its errors (a missing MTL file is a warning under
-    /// `opts.texture_fallback_to_kd`); also the folder, relative to the
+    /// its errors (a missing MTL file is a warning, or an error under
+    /// `opts.strict_materials`); also the folder, relative to the
     /// OBJ's, of the MTL file each material came from.
     #[allow(clippy::type_complexity)]
     fn parse_obj(
@@ -232,15 +350,15 @@ impl Mesh {
                     r
                 }
                 Err(Error::Io { path, source })
-                    if opts.texture_fallback_to_kd
-                        && source.kind() == std::io::ErrorKind::NotFound =>
+                    if source.kind() == std::io::ErrorKind::NotFound =>
                 {
-                    eprintln!(
-                        "warning: {name}: MTL file {} not found ({source}); its materials \
-                         render with the default colour (white)",
-                        path.display()
-                    );
-                    Ok((Vec::new(), Default::default()))
+                    match missing_mtl(name, &path, &source, opts.strict_materials) {
+                        Ok(()) => Ok((Vec::new(), Default::default())),
+                        Err(e) => {
+                            *mtl_error.borrow_mut() = Some(e);
+                            Err(tobj::LoadError::OpenFileFailed)
+                        }
+                    }
                 }
                 Err(e) => {
                     *mtl_error.borrow_mut() = Some(e);
@@ -253,6 +371,7 @@ impl Mesh {
             .map_err(|e| Error::format(name, format!("cannot parse OBJ: {e}")))?;
         let mats = mats.map_err(|e| match mtl_error.borrow_mut().take() {
             Some(Error::Limit { what, limit, got }) => Error::Limit { what, limit, got },
+            Some(m @ Error::Material { .. }) => m,
             Some(inner) => Error::format(
                 name,
                 format!("cannot load the MTL file(s) it references: {inner}"),
@@ -266,13 +385,15 @@ impl Mesh {
     }
 
     /// Our materials from tobj's: `Kd` and the `map_Kd` texture, resolved
-    /// from the folder of the MTL file that names it (`mtl_dirs[i]`), or,
-    /// with `opts.texture_fallback_to_kd`, a warning and `Kd` when it is
-    /// unusable; limits are never waived.
+    /// from the folder of the MTL file that names it (`mtl_dirs[i]`); an
+    /// unusable one is a warning and `Kd` (else white), or under
+    /// `opts.strict_materials` an [`Error::Material`]; limits are never
+    /// waived.
     fn load_materials(
         mats: &[tobj::Material],
         mtl_dirs: &[PathBuf],
         name: &str,
+        dir: &Path,
         opts: &LoadOptions,
         read_tex: &dyn Fn(&Path) -> Result<Texture>,
     ) -> Result<Vec<Material>> {
@@ -291,15 +412,45 @@ impl Mesh {
                 };
                 match read_tex(&rel) {
                     Ok(t) => texture = Some(Arc::new(t)),
+                    Err(e @ Error::Limit { .. }) => return Err(e),
                     Err(e) => {
-                        if opts.texture_fallback_to_kd && !matches!(e, Error::Limit { .. }) {
-                            eprintln!(
-                                "warning: material {:?} of {name}: texture unusable ({e}); using Kd",
-                                m.name
-                            );
-                        } else {
-                            return Err(e);
+                        let what = match &e {
+                            Error::Io { source, .. }
+                                if source.kind() == std::io::ErrorKind::NotFound =>
+                            {
+                                "not found".to_string()
+                            }
+                            other => format!("unusable ({other})"),
+                        };
+                        let file = dir.join(&rel);
+                        if opts.strict_materials {
+                            return Err(Error::Material {
+                                mesh: name.to_string(),
+                                detail: format!(
+                                    "material {:?}: texture {} {what}",
+                                    m.name,
+                                    file.display()
+                                ),
+                                file,
+                            });
                         }
+                        let colour = match kd {
+                            // Kd as the file gives it (f32, widened).
+                            Some(c) => format!(
+                                "its Kd ({}, {}, {})",
+                                c[0] as f32, c[1] as f32, c[2] as f32
+                            ),
+                            None => "white (it has no Kd)".to_string(),
+                        };
+                        warn_material_once(
+                            Path::new(name),
+                            &file,
+                            &format!(
+                                "{name}: material {:?}: texture {} {what}; it renders with {colour}",
+                                m.name,
+                                file.display()
+                            ),
+                        );
                     }
                 }
             }

@@ -92,40 +92,78 @@ fn copy_named(from: &Path, name: &str, src_dir: &Path, dest: &Path) -> Result<Ve
     Ok(bytes)
 }
 
+/// `name` (a `map_Kd` path) joined to `folder` (its MTL file's folder,
+/// relative to the OBJ's) with `.` and `..` resolved lexically: the path
+/// of the texture relative to the OBJ's folder, as the loader resolves it.
+fn join_lexically(folder: &Path, name: &str) -> String {
+    let mut parts: Vec<String> = Vec::new();
+    let joined = folder.join(name);
+    for c in joined.components() {
+        match c {
+            std::path::Component::CurDir => {}
+            std::path::Component::ParentDir => {
+                if parts.last().is_some_and(|p| p != "..") {
+                    parts.pop();
+                } else {
+                    parts.push("..".into());
+                }
+            }
+            other => parts.push(other.as_os_str().to_string_lossy().into_owned()),
+        }
+    }
+    parts.join("/")
+}
+
+/// A file named by the mesh that is not there: skipped with the loader's
+/// one warning (already printed when the mesh was loaded), or under strict
+/// materials an [`Error::Material`].
+fn missing_copy(m: &SynthMesh, path: &Path, what: &str, opts: &LoadOptions) -> Result<()> {
+    if opts.strict_materials {
+        return Err(Error::Material {
+            mesh: m.obj.display().to_string(),
+            file: path.to_path_buf(),
+            detail: format!("{what} {} not found", path.display()),
+        });
+    }
+    crate::io::mesh::warn_material_once(
+        &m.obj,
+        path,
+        &format!(
+            "{}: {what} {} not found; not copied into the dataset",
+            m.obj.display(),
+            path.display()
+        ),
+    );
+    Ok(())
+}
+
 fn copy_mesh_files(m: &SynthMesh, dest: &Path, opts: &LoadOptions) -> Result<()> {
     std::fs::create_dir_all(dest).map_err(|e| Error::io(dest, e))?;
     let src_dir = m.obj.parent().unwrap_or(Path::new("."));
     let text = crate::io::fs::read_text(&m.obj)?;
     crate::io::fs::write_atomic(&dest.join("model.obj"), text.as_bytes())?;
-    // The MTL files it names, and the textures those name.
+    let not_found = |e: &Error| matches!(e, Error::Io { source, .. } if source.kind() == std::io::ErrorKind::NotFound);
+    // The MTL files it names, and the textures those name (resolved from
+    // the MTL file's folder, as the loader does).
     for l in text.lines() {
         if let Some(mtl) = l.trim().strip_prefix("mtllib ") {
             let mt = match copy_named(&m.obj, mtl.trim(), src_dir, dest) {
                 Ok(mt) => mt,
-                // As the loader does: a missing MTL renders with the
-                // default colour (one warning), and is not copied.
-                Err(Error::Io { path, source })
-                    if opts.texture_fallback_to_kd
-                        && source.kind() == std::io::ErrorKind::NotFound =>
-                {
-                    eprintln!(
-                        "warning: {}: MTL file not found, not copied",
-                        path.display()
-                    );
+                Err(e) if not_found(&e) => {
+                    missing_copy(m, &src_dir.join(mtl.trim()), "MTL file", opts)?;
                     continue;
                 }
                 Err(e) => return Err(e),
             };
             let mt = String::from_utf8_lossy(&mt).into_owned();
             let mp = src_dir.join(mtl.trim());
+            let mtl_folder = Path::new(mtl.trim()).parent().unwrap_or(Path::new(""));
             for ml in mt.lines() {
                 if let Some(tex) = ml.trim().strip_prefix("map_Kd ") {
-                    match copy_named(&mp, tex.trim(), src_dir, dest) {
-                        Err(Error::Io { path, source })
-                            if opts.texture_fallback_to_kd
-                                && source.kind() == std::io::ErrorKind::NotFound =>
-                        {
-                            eprintln!("warning: {}: texture not found, not copied", path.display());
+                    let rel = join_lexically(mtl_folder, tex.trim());
+                    match copy_named(&mp, &rel, src_dir, dest) {
+                        Err(e) if not_found(&e) => {
+                            missing_copy(m, &src_dir.join(&rel), "texture", opts)?;
                         }
                         r => {
                             r?;

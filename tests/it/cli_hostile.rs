@@ -208,8 +208,14 @@ fn render_matrix() {
             "back_half.obj",
         ),
         (
+            // By default a truncated texture falls back to Kd (a warning);
+            // --strict-materials makes it an error naming it.
             "truncated texture",
-            base(&fx.s("tchair/chair.obj"), "120x160"),
+            {
+                let mut a = base(&fx.s("tchair/chair.obj"), "120x160");
+                a.push("--strict-materials".into());
+                a
+            },
             "chair_wood.png",
         ),
         (

@@ -28,7 +28,13 @@ fn config() -> Config {
 
 fn run(root: &Path, p: PredictorChoice<f64>, shard: Option<(usize, usize)>) -> EvalResults {
     let ds = pix3d::load(root, &root.join("pix3d.json"), &[], None).unwrap();
-    let meshes = MeshDb::for_samples(&ds.root, &ds.samples, &MeshLocator::Pix3d);
+    let meshes = MeshDb::for_samples(
+        &ds.root,
+        &ds.samples,
+        &MeshLocator::Pix3d,
+        &focalpose::mesh::LoadOptions::default(),
+    )
+    .unwrap();
     run_dataset(
         &ds,
         &meshes,

@@ -27,7 +27,13 @@ fn dataset() -> focalpose::eval::datasets::Dataset {
 fn score(shard: Option<(usize, usize)>) -> EvalResults {
     let ds = dataset();
     let preds = read_predictions(&root().join("predictions.jsonl")).unwrap();
-    let meshes = MeshDb::for_samples(&ds.root, &ds.samples, &MeshLocator::Pix3d);
+    let meshes = MeshDb::for_samples(
+        &ds.root,
+        &ds.samples,
+        &MeshLocator::Pix3d,
+        &focalpose::mesh::LoadOptions::default(),
+    )
+    .unwrap();
     score_predictions(&ds, &preds, &meshes, shard, false).unwrap()
 }
 
@@ -234,7 +240,13 @@ fn bad_predictions_name_the_entry() {
 fn unknown_id_missing_mesh_empty_dataset() {
     let ds = dataset();
     let mut preds = read_predictions(&root().join("predictions.jsonl")).unwrap();
-    let meshes = MeshDb::for_samples(&ds.root, &ds.samples, &MeshLocator::Pix3d);
+    let meshes = MeshDb::for_samples(
+        &ds.root,
+        &ds.samples,
+        &MeshLocator::Pix3d,
+        &focalpose::mesh::LoadOptions::default(),
+    )
+    .unwrap();
     // An id that is not in the dataset.
     preds[0].id = "img/bed/9999.png".into();
     let e = score_predictions(&ds, &preds, &meshes, None, false)
@@ -248,7 +260,9 @@ fn unknown_id_missing_mesh_empty_dataset() {
         &ds.root,
         &ds.samples,
         &MeshLocator::Dir(std::env::temp_dir().join("no_such_mesh_dir")),
-    );
+        &focalpose::mesh::LoadOptions::default(),
+    )
+    .unwrap();
     let r = score_predictions(&ds, &preds, &empty, None, false).unwrap();
     assert!(r.images.is_empty());
     assert_eq!(r.failures.len(), ds.samples.len());
@@ -316,7 +330,13 @@ fn cars_dataset_with_a_mesh_directory() {
             bbox: s.bbox,
         })
         .collect();
-    let meshes = MeshDb::for_samples(&ds.root, &ds.samples, &MeshLocator::Dir(dir.clone()));
+    let meshes = MeshDb::for_samples(
+        &ds.root,
+        &ds.samples,
+        &MeshLocator::Dir(dir.clone()),
+        &focalpose::mesh::LoadOptions::default(),
+    )
+    .unwrap();
     let res = score_predictions(&ds, &preds, &meshes, None, false).unwrap();
     assert!(res.failures.is_empty(), "{:?}", res.failures);
     let t = table(&res).unwrap();

@@ -16,6 +16,7 @@ mod foundation_golden;
 mod foundation_props;
 mod fuzz_corpus_replay;
 mod isa_bitwise;
+mod materials_cli;
 mod peak_rss;
 mod pipeline_loop;
 mod preprocess_release;

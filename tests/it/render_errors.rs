@@ -140,18 +140,26 @@ fn missing_files_and_textures() {
         matches!(e, Error::Io { .. }) && msg(&e).contains("nope.obj"),
         "{e}"
     );
-    // missing MTL
+    let strict = LoadOptions::with_strict_materials(true);
+    // missing MTL: by default its materials are undefined (white); strict,
+    // an error naming the OBJ and the MTL file
     let p = write(
         &d,
         "nomtl.obj",
         &format!("mtllib absent.mtl\n{TRI}usemtl a\nf 1/1 2/2 3/3\n"),
     );
-    let e = load(&p).unwrap_err();
+    let m = load(&p).unwrap();
+    assert!(m.materials.is_empty());
+    assert_eq!(m.triangle_material, vec![None]);
+    let e = Mesh::load_obj(&p, &strict).unwrap_err();
     assert!(
-        msg(&e).contains("nomtl.obj") && msg(&e).contains("MTL"),
+        matches!(&e, Error::Material { file, .. } if file.ends_with("absent.mtl"))
+            && msg(&e).contains("nomtl.obj")
+            && msg(&e).contains("absent.mtl"),
         "{e}"
     );
-    // missing texture: error naming the texture; fallback to Kd with a warning
+    // missing texture: by default Kd (with a warning); strict, an error
+    // naming the texture
     write(
         &d,
         "m.mtl",
@@ -162,13 +170,12 @@ fn missing_files_and_textures() {
         "tex.obj",
         &format!("mtllib m.mtl\n{TRI}usemtl a\nf 1/1 2/2 3/3\n"),
     );
-    let e = load(&p).unwrap_err();
-    assert!(msg(&e).contains("missing_tex.png"), "{e}");
-    let opts = LoadOptions {
-        texture_fallback_to_kd: true,
-        ..LoadOptions::default()
-    };
-    let m = Mesh::load_obj(&p, &opts).unwrap();
+    let e = Mesh::load_obj(&p, &strict).unwrap_err();
+    assert!(
+        matches!(&e, Error::Material { .. }) && msg(&e).contains("missing_tex.png"),
+        "{e}"
+    );
+    let m = load(&p).unwrap();
     assert_eq!(
         m.materials[0].kd,
         Some([0.2f32 as f64, 0.4f32 as f64, 0.6f32 as f64])
@@ -180,9 +187,9 @@ fn missing_files_and_textures() {
         b"\x89PNG\r\n\x1a\nnot really a png",
     )
     .unwrap();
-    let e = load(&p).unwrap_err();
+    let e = Mesh::load_obj(&p, &strict).unwrap_err();
     assert!(msg(&e).contains("missing_tex.png"), "{e}");
-    assert!(Mesh::load_obj(&p, &opts).is_ok());
+    assert!(load(&p).unwrap().materials[0].texture.is_none());
     // a real texture over the size limit
     image::RgbImage::new(8, 8)
         .save(d.join("missing_tex.png"))

@@ -86,7 +86,6 @@ impl Case {
             &self.pose_arg(),
             "--oracle-K",
             &self.k_arg(),
-            "--texture-fallback",
             "--json",
             // Several of these meshes have fewer points than the release's
             // 2000-point sample as the released loader reads them: these
@@ -455,22 +454,36 @@ fn item1_a_failing_run_writes_the_partial_dump_and_names_iteration_and_step() {
 // ---------------------------------------------------------------------
 
 #[test]
-fn item2_missing_mtl_is_an_error_naming_it_and_loads_with_texture_fallback() {
+fn item2_missing_mtl_loads_by_default_and_is_an_error_under_strict_materials() {
     let c = case("torus");
-    let mut a = c.oracle_args();
-    a.retain(|x| x != "--texture-fallback");
-    let (code, _, err) = run(&a);
-    assert_eq!(code, 2, "{err}");
-    assert!(
-        err.contains("gone.mtl") && err.contains("--texture-fallback"),
-        "{err}"
-    );
-    // With --texture-fallback: one warning naming the file, then the run
-    // (the convergence test checks the result).
+    // By default: one warning naming the file, then the run (the
+    // convergence test checks the result).
     let (code, _, err) = run(&c.oracle_args());
     assert_eq!(code, 0, "{err}");
     assert_eq!(err.matches("gone.mtl").count(), 1, "{err}");
     assert!(err.contains("warning") && err.contains("white"), "{err}");
+    let mut a = c.oracle_args();
+    a.push("--strict-materials".into());
+    let (code, out, err) = run(&a);
+    assert_eq!(code, 2, "{err}");
+    assert!(out.is_empty(), "{out}");
+    assert!(
+        err.contains("error: golden/meshes/missing_mtl/torus.obj: MTL file")
+            && err.contains("gone.mtl")
+            && err.contains("--strict-materials"),
+        "{err}"
+    );
+    // --texture-fallback is an accepted no-op alias of the default, and
+    // contradicts --strict-materials.
+    let mut a = c.oracle_args();
+    a.push("--texture-fallback".into());
+    let (code, out_alias, _) = run(&a);
+    assert_eq!(code, 0);
+    assert_eq!(out_alias, run(&c.oracle_args()).1);
+    a.push("--strict-materials".into());
+    let (code, _, err) = run(&a);
+    assert_eq!(code, 2);
+    assert!(err.contains("cannot be used with"), "{err}");
 }
 
 #[test]

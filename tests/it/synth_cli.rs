@@ -93,7 +93,7 @@ fn bad_input_exits_2() {
 }
 
 #[test]
-fn missing_mtl_needs_texture_fallback() {
+fn missing_mtl_loads_by_default_and_fails_under_strict_materials() {
     // The torus names an MTL file that does not exist (issue 12 item 2).
     let mesh = format!(
         "{}:chair:torus",
@@ -102,27 +102,73 @@ fn missing_mtl_needs_texture_fallback() {
             .display()
     );
     let out = tmp("synth_missing_mtl");
-    let o = synth(&["--mesh", &mesh, "--n", "1"], &out);
-    assert_eq!(
-        o.status.code(),
-        Some(2),
-        "{}",
-        String::from_utf8_lossy(&o.stderr)
-    );
-    assert!(
-        String::from_utf8_lossy(&o.stderr).contains("MTL"),
-        "{}",
-        String::from_utf8_lossy(&o.stderr)
-    );
+    let o = synth(&["--mesh", &mesh, "--n", "1", "--strict-materials"], &out);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(err.contains("gone.mtl") && err.contains("strict"), "{err}");
     assert!(!out.exists());
-    let o = synth(&["--mesh", &mesh, "--n", "1", "--texture-fallback"], &out);
+    // By default: one warning naming the file (the mesh is loaded twice,
+    // to sample and to render, and copied: still one), the MTL is not
+    // copied, and the dataset is written.
+    let o = synth(&["--mesh", &mesh, "--n", "1"], &out);
     let err = String::from_utf8_lossy(&o.stderr);
     assert_eq!(o.status.code(), Some(0), "{err}");
-    assert!(
-        err.contains("warning") && err.contains("not found"),
-        "{err}"
-    );
+    assert_eq!(err.matches("warning").count(), 1, "{err}");
+    assert_eq!(err.matches("gone.mtl").count(), 1, "{err}");
     assert_eq!(entries(&out).len(), 1);
     assert!(out.join("model/chair/torus/model.obj").is_file());
+    assert!(!out.join("model/chair/torus/gone.mtl").exists());
+    let _ = std::fs::remove_dir_all(&out);
+    // --texture-fallback is an accepted no-op: the same bytes.
+    let alias = tmp("synth_missing_mtl_alias");
+    let o = synth(&["--mesh", &mesh, "--n", "1", "--texture-fallback"], &alias);
+    assert_eq!(o.status.code(), Some(0));
+    let again = tmp("synth_missing_mtl_again");
+    assert!(synth(&["--mesh", &mesh, "--n", "1"], &again)
+        .status
+        .success());
+    for f in ["pix3d.json", "img/chair/0000.png", "mask/chair/0000.png"] {
+        assert_eq!(
+            std::fs::read(alias.join(f)).unwrap(),
+            std::fs::read(again.join(f)).unwrap(),
+            "{f}"
+        );
+    }
+    let _ = std::fs::remove_dir_all(&alias);
+    let _ = std::fs::remove_dir_all(&again);
+}
+
+#[test]
+fn textures_named_from_a_subfolder_mtl_are_copied_where_the_mtl_finds_them() {
+    // crate.obj: `mtllib materials/crate.mtl`, whose `map_Kd
+    // ../textures/crate.png` resolves from the MTL's folder.
+    let g = crate::support::root().join("golden/meshes/quad_crate");
+    let mesh = format!("{}:table:crate", g.join("crate.obj").display());
+    let out = tmp("synth_crate");
+    let o = synth(&["--mesh", &mesh, "--n", "1", "--strict-materials"], &out);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(0), "{err}");
+    assert!(!err.contains("warning"), "{err}");
+    let m = out.join("model/table/crate");
+    for f in ["materials/crate.mtl", "textures/crate.png"] {
+        assert_eq!(
+            std::fs::read(m.join(f)).unwrap(),
+            std::fs::read(g.join(f)).unwrap(),
+            "{f}"
+        );
+    }
+    // The copy loads with its texture, as the original does.
+    let a = focalpose::mesh::Mesh::load_obj(
+        &m.join("model.obj"),
+        &focalpose::mesh::LoadOptions::with_strict_materials(true),
+    )
+    .unwrap();
+    let b = focalpose::mesh::Mesh::load_obj(
+        &g.join("crate.obj"),
+        &focalpose::mesh::LoadOptions::with_strict_materials(true),
+    )
+    .unwrap();
+    assert!(a.materials[0].texture.is_some());
+    assert_eq!(a, b);
     let _ = std::fs::remove_dir_all(&out);
 }
