@@ -169,8 +169,8 @@ put("dump", "nan", dump({"x": np.array([np.nan, 1.0])}, ["x"]) + SEP + dump({"x"
 
 # --- dataset ---------------------------------------------------------------
 g = os.path.join(os.path.dirname(__file__), "..", "..", "golden", "datasets")
-pix = json.load(open(os.path.join(g, "pix3d_mini", "pix3d.json")))
-test = open(os.path.join(g, "pix3d_mini", "pix3d_test_list.txt"), "rb").read()
+pix = json.load(open(os.path.join(g, "pix3d_reader", "pix3d.json")))
+test = open(os.path.join(g, "pix3d_reader", "pix3d_test_list.txt"), "rb").read()
 put("dataset", "pix3d_two", json.dumps(pix[:2]).encode() + SEP + test)
 put("dataset", "pix3d_all", json.dumps(pix).encode())
 cars = open(os.path.join(g, "cars_mini.jsonl"), "rb").read().split(b"\n")

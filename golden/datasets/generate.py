@@ -102,7 +102,7 @@ def expect_pix3d(entries, classes, test_ids):
 
 def pix3d():
     rng = np.random.default_rng(0)
-    d = OUT / "pix3d_mini"
+    d = OUT / "pix3d_reader"
     d.mkdir(exist_ok=True)
     entries = [
         pix3d_entry(rng, "bed", "0001", "model/bed/IKEA_MALM_2/model.obj"),

@@ -89,7 +89,7 @@ fn check_sample(s: &Sample, root: &Path, e: &Value, with_mask: bool) {
 }
 
 fn mini() -> PathBuf {
-    gdir().join("pix3d_mini")
+    gdir().join("pix3d_reader")
 }
 
 #[test]

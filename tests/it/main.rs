@@ -19,6 +19,7 @@ mod isa_bitwise;
 mod materials_cli;
 mod peak_rss;
 mod pipeline_loop;
+mod pix3d_mini;
 mod preprocess_release;
 mod readme;
 mod release_points;

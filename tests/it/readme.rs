@@ -173,6 +173,7 @@ fn every_readme_command_runs_as_written() {
         "eval_oracle/table.md",
         "eval_noisy/plots",
         "synth_ds/pix3d.json",
+        "eval_pix3d/errors.csv",
     ] {
         assert!(Path::new(&dir.join(f)).exists(), "{f} not written");
     }
