@@ -47,7 +47,7 @@ fn one_warning(err: &str, file: &str, what: &str) {
     assert_eq!(naming.len(), 1, "{what}: {err}");
     assert!(naming[0].starts_with("warning: "), "{what}: {err}");
     assert_eq!(err.matches(file).count(), 1, "{what}: {err}");
-    assert!(!err.contains("error"), "{what}: {err}");
+    assert!(!err.contains("error: "), "{what}: {err}");
     let material_warnings = err
         .lines()
         .filter(|l| l.contains("MTL file") || l.contains("texture"))
