@@ -119,7 +119,12 @@ fn hostile_seeds_get_the_right_typed_error() {
         "unexpected global os.system",
     );
     format("obj", "seed_bad_index", "fuzz.obj");
-    format("obj", "seed_missing_texture", "t.png");
+    // The fuzz target loads with strict materials first: an unusable
+    // texture is the strict-materials error naming it.
+    match run("obj", "seed_missing_texture") {
+        Err(e @ Error::Material { .. }) => assert!(e.to_string().contains("t.png"), "{e}"),
+        other => panic!("obj/seed_missing_texture: expected a material error, got {other:?}"),
+    }
     format("safetensors", "seed_huge_shape", "fuzz.safetensors");
     format("dataset", "seed_deep", "pix3d.json");
 }
