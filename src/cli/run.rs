@@ -178,9 +178,17 @@ pub struct RunArgs {
         requires = "gt_pose"
     )]
     pub gt_k: Option<String>,
-    /// A missing MTL file or texture renders with the default colour (Kd,
-    /// else white) and prints one warning naming the file.
+    /// A missing MTL file or a missing or unusable texture (of --mesh, or
+    /// an MTL file or texture of a --mesh-db mesh) is an error (exit 2)
+    /// naming the file. Without it (the default, as PyBullet and trimesh
+    /// load such meshes) the mesh renders with the material's Kd, else
+    /// white, and one warning names the file.
     #[arg(long)]
+    pub strict_materials: bool,
+    /// No effect, kept so that older command lines still run: missing MTL
+    /// files and textures fall back to the default colour by default (see
+    /// --strict-materials).
+    #[arg(long, conflicts_with = "strict_materials")]
     pub texture_fallback: bool,
     /// Where the mesh points come from (docs/spec.md 2; default: the
     /// profile's, release-trimesh for the release profiles, mesh-vertices
@@ -309,14 +317,6 @@ pub fn parse_k(flag: &str, s: &str) -> Result<Intrinsics<f64>> {
     Ok(Intrinsics::new(v[0], v[1], v[2], v[3]))
 }
 
-/// Mesh loading options of `run` (`--texture-fallback`).
-pub fn load_options(texture_fallback: bool) -> LoadOptions {
-    LoadOptions {
-        texture_fallback_to_kd: texture_fallback,
-        ..LoadOptions::default()
-    }
-}
-
 /// Load the mesh with `opts` and build its renderer.
 pub fn load_renderer_with(path: &Path, opts: &LoadOptions) -> Result<Arc<Renderer>> {
     let mesh = Mesh::load_obj(path, opts)?;
@@ -423,20 +423,8 @@ fn run_typed<T: Real + IntoDumpData>(args: &RunArgs, prep: Prepared<'_>) -> Resu
         }
         _ => None,
     };
-    let renderer = load_renderer_with(&args.mesh, &load_options(args.texture_fallback)).map_err(
-        |e| match e {
-            Error::Format { path, mut detail }
-                if !args.texture_fallback && detail.contains("MTL file") =>
-            {
-                detail.push_str(
-                    " (--texture-fallback loads the mesh with the default colour, as PyBullet \
-                     and trimesh do)",
-                );
-                Error::Format { path, detail }
-            }
-            e => e,
-        },
-    )?;
+    let load_opts = LoadOptions::with_strict_materials(args.strict_materials);
+    let renderer = load_renderer_with(&args.mesh, &load_opts)?;
     // The points (docs/spec.md 2): from --points, from the replayed dump
     // when it records them, else by the configuration's rule.
     let recorded = match (&args.points, &replay) {
@@ -453,6 +441,15 @@ fn run_typed<T: Real + IntoDumpData>(args: &RunArgs, prep: Prepared<'_>) -> Resu
                 Some(d) => crate::pipeline::mesh_database(d)?,
                 None => Vec::new(),
             };
+            // The database's other meshes follow the same material policy
+            // (their points are read by the release's rules, which skip a
+            // missing MTL file).
+            let uses_db = cfg.mesh_points == crate::base::config::MeshPointsSource::ReleaseTrimesh;
+            for p in db.iter().filter(|_| uses_db) {
+                if !(p == &args.mesh || crate::io::fs::same_file(p, &args.mesh)) {
+                    Mesh::check_materials(p, &load_opts)?;
+                }
+            }
             crate::pipeline::MeshPoints::<T>::for_run(
                 &cfg,
                 renderer.mesh(),

@@ -35,9 +35,16 @@ pub struct SynthArgs {
     /// Replace an earlier focalpose output folder at --out.
     #[arg(long)]
     pub force: bool,
-    /// A missing MTL file or texture renders with the default colour (Kd,
-    /// else white) and is not copied; one warning names the file.
+    /// A missing MTL file or a missing or unusable texture is an error
+    /// (exit 2) naming the file. Without it (the default) the mesh renders
+    /// with the material's Kd, else white, the missing file is not copied,
+    /// and one warning names it.
     #[arg(long)]
+    pub strict_materials: bool,
+    /// No effect, kept so that older command lines still run: missing MTL
+    /// files and textures fall back to the default colour by default (see
+    /// --strict-materials).
+    #[arg(long, conflicts_with = "strict_materials")]
     pub texture_fallback: bool,
     /// Write network training inputs instead of a dataset (issue 16,
     /// `synth::training`): one coarse and one refiner sample per scene,
@@ -124,10 +131,7 @@ pub fn run(a: SynthArgs) -> Result<i32> {
         .transpose()?;
     let inputs: Vec<&std::path::Path> = meshes.iter().map(|m| m.obj.as_path()).collect();
     let out = OutDir::prepare("--out", &a.out, a.force, &inputs)?;
-    let opts = crate::io::mesh::LoadOptions {
-        texture_fallback_to_kd: a.texture_fallback,
-        ..crate::io::mesh::LoadOptions::default()
-    };
+    let opts = crate::io::mesh::LoadOptions::with_strict_materials(a.strict_materials);
     if a.network_inputs {
         if meshes.len() != 1 {
             return Err(Error::invalid(
