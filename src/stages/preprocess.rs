@@ -114,19 +114,66 @@ pub fn preprocess(
     k: &Intrinsics<f64>,
     target_hw: (usize, usize),
 ) -> Result<Preprocessed> {
-    let (th, tw) = target_hw;
-    if th == 0 || tw == 0 || th > tw {
-        return Err(Error::invalid(
-            "preprocess target (H, W)",
-            format!("({th}, {tw}): both must be > 0 and H <= W (the release assumes landscape)"),
-        ));
-    }
     let (h, w) = (image.height, image.width);
     if h == 0 || w == 0 || image.rgb.len() != 3 * h * w {
         return Err(Error::shape(
             "preprocess image",
             format!("3 x {w} x {h} bytes (non-empty)"),
             image.rgb.len().to_string(),
+        ));
+    }
+    let (image, mask, k, bbox) = run(opts, Some(image), (h, w), mask, k, target_hw)?;
+    Ok(Preprocessed {
+        image: image.expect("an image was given"),
+        mask,
+        k,
+        bbox,
+    })
+}
+
+/// The geometry of [`release_preprocess`] without the pixels: the K and
+/// the box (from the resized `mask`, `H*W`) that the released
+/// `CropResizeToAspectAugmentation` gives an image of size `hw = (H, W)`,
+/// bit for bit those of [`release_preprocess`] on any image of that size.
+/// The box is `None` when no mask is given or when `hw` already is
+/// `target_hw` (the release then keeps the annotation box and K).
+pub fn release_frame(
+    hw: (usize, usize),
+    mask: Option<&[u8]>,
+    k: &Intrinsics<f64>,
+    target_hw: (usize, usize),
+) -> Result<(Intrinsics<f64>, Option<BBox<f64>>)> {
+    if hw.0 == 0 || hw.1 == 0 {
+        return Err(Error::invalid(
+            "release frame: image size",
+            format!("{hw:?} (must be non-empty)"),
+        ));
+    }
+    let (_, _, k, bbox) = run(&PreprocessOptions::default(), None, hw, mask, k, target_hw)?;
+    Ok((k, bbox))
+}
+
+/// Image (when given), mask, K and box of the preprocessing of an `h x w`
+/// observation (see [`preprocess`]).
+#[allow(clippy::type_complexity)]
+fn run(
+    opts: &PreprocessOptions,
+    image: Option<&Picture>,
+    (h, w): (usize, usize),
+    mask: Option<&[u8]>,
+    k: &Intrinsics<f64>,
+    target_hw: (usize, usize),
+) -> Result<(
+    Option<Picture>,
+    Option<Vec<u8>>,
+    Intrinsics<f64>,
+    Option<BBox<f64>>,
+)> {
+    let (th, tw) = target_hw;
+    if th == 0 || tw == 0 || th > tw {
+        return Err(Error::invalid(
+            "preprocess target (H, W)",
+            format!("({th}, {tw}): both must be > 0 and H <= W (the release assumes landscape)"),
         ));
     }
     if let Some(m) = mask {
@@ -140,21 +187,19 @@ pub fn preprocess(
     }
     crate::base::error::ensure_finite("preprocess K", &[k.fx, k.fy, k.cx, k.cy])?;
     if (h, w) == (th, tw) {
-        return Ok(Preprocessed {
-            image: image.clone(),
-            mask: mask.map(|m| m.to_vec()),
-            k: *k,
-            bbox: None,
-        });
+        return Ok((image.cloned(), mask.map(|m| m.to_vec()), *k, None));
     }
 
     // u8 -> f32 / 255, channel-first (C, H, W).
-    let mut img = vec![0f32; 3 * h * w];
-    for (p, px) in image.rgb.chunks_exact(3).enumerate() {
-        for c in 0..3 {
-            img[c * h * w + p] = px[c] as f32 / 255.0;
+    let mut img: Option<Vec<f32>> = image.map(|image| {
+        let mut img = vec![0f32; 3 * h * w];
+        for (p, px) in image.rgb.chunks_exact(3).enumerate() {
+            for c in 0..3 {
+                img[c * h * w + p] = px[c] as f32 / 255.0;
+            }
         }
-    }
+        img
+    });
     let mut msk: Option<Vec<f32>> = mask.map(|m| m.iter().map(|&v| v as f32).collect());
     let mut kk = [k.fx as f32, k.fy as f32, k.cx as f32, k.cy as f32];
     let (mut ch, mut cw) = (h, w);
@@ -188,7 +233,7 @@ pub fn preprocess(
                 format!("image {h}x{w} gives an empty {oh_f}x{ow_f} aspect crop"),
             ));
         }
-        img = roi_pool(&img, 3, h, w, bx, oh, ow);
+        img = img.map(|i| roi_pool(&i, 3, h, w, bx, oh, ow));
         msk = msk.map(|m| roi_pool(&m, 1, h, w, bx, oh, ow));
         kk = k_crop_resize_release_f32(kk, bx, (oh_f, ow_f));
         ch = oh;
@@ -204,18 +249,24 @@ pub fn preprocess(
         (x0 + bw / 2.0) as f32,
         (y0 + bh / 2.0) as f32,
     ];
-    let kernel = BilinearKernel::torch_choice(3, th, tw, opts.torch_single_thread);
-    let img = resize_bilinear(&img, 3, ch, cw, th, tw, kernel);
     let msk = msk.map(|m| resize_nearest(&m, 1, ch, cw, th, tw));
     kk = k_crop_resize_release_f32(kk, bx, (th as f32, tw as f32));
 
-    let mut rgb = vec![0u8; 3 * th * tw];
-    for (p, px) in rgb.chunks_exact_mut(3).enumerate() {
-        for c in 0..3 {
-            // float -> uint8 cast truncates (values are in [0, 255]).
-            px[c] = (img[c * th * tw + p] * 255.0) as u8;
+    let picture = match img {
+        Some(img) => {
+            let kernel = BilinearKernel::torch_choice(3, th, tw, opts.torch_single_thread);
+            let img = resize_bilinear(&img, 3, ch, cw, th, tw, kernel);
+            let mut rgb = vec![0u8; 3 * th * tw];
+            for (p, px) in rgb.chunks_exact_mut(3).enumerate() {
+                for c in 0..3 {
+                    // float -> uint8 cast truncates (values are in [0, 255]).
+                    px[c] = (img[c * th * tw + p] * 255.0) as u8;
+                }
+            }
+            Some(Picture::new(tw, th, rgb)?)
         }
-    }
+        None => None,
+    };
     let mask_u8 = msk.map(|m| m.iter().map(|&v| v as u8).collect::<Vec<u8>>());
     let bbox = match &mask_u8 {
         Some(m) => Some(mask_bbox(m, th, tw).ok_or_else(|| {
@@ -233,12 +284,7 @@ pub fn preprocess(
         cy: kk[3] as f64,
     };
     crate::base::error::ensure_finite("preprocessed K", &[k_out.fx, k_out.fy, k_out.cx, k_out.cy])?;
-    Ok(Preprocessed {
-        image: Picture::new(tw, th, rgb)?,
-        mask: mask_u8,
-        k: k_out,
-        bbox,
-    })
+    Ok((picture, mask_u8, k_out, bbox))
 }
 
 /// Box `[x1, y1, x2, y2]` (inclusive integer min/max of column and row) of
