@@ -10,7 +10,8 @@ use std::path::PathBuf;
 
 use clap::Args;
 
-use super::run::{Arch, ProfileArg};
+use super::run::{Arch, MeshPointsArg, ProfileArg};
+use crate::base::config::MeshPointsSource;
 use crate::base::config::{Config, DatasetKind as DsKind};
 use crate::eval::datasets::{cars, pix3d, Dataset};
 use crate::eval::files::{merge_shards, write_outputs};
@@ -18,8 +19,9 @@ use crate::eval::meshes::{MeshDb, MeshLocator};
 use crate::eval::outdir::OutDir;
 use crate::eval::predictions::read_predictions;
 use crate::eval::predictor::{PredictorChoice, PredictorKind};
+use crate::eval::release_points::ReleasePoints;
 use crate::eval::run::{run_dataset, RunOptions};
-use crate::eval::scoring::{score_predictions, EvalResults};
+use crate::eval::scoring::{score_predictions, score_predictions_with, EvalResults, Scoring};
 use crate::eval::shard::parse_shard;
 use crate::eval::tables::table_markdown;
 use crate::{Error, Result};
@@ -48,8 +50,14 @@ pub struct EvalArgs {
     /// Mesh directory (`<mesh_id>.obj` or `<mesh_id>/model.obj`).
     #[arg(long)]
     pub meshes: Option<PathBuf>,
-    /// Score this predictions file (JSON lines) instead of running.
-    #[arg(long, conflicts_with_all = ["predictor", "profile", "net_size", "iterations", "coarse", "refiner", "sigma", "seed"])]
+    /// Score this predictions file (JSON lines) instead of running. With
+    /// `--profile paper` (the default here) the file is in the frame of the
+    /// dataset's annotation and is scored by the paper's definitions; with
+    /// `--profile release` it is in the released evaluation's frame (after
+    /// its preprocessing to 640 x 640, cars 200 x 300: what the released
+    /// networks and detector return) and is scored as the released
+    /// `run_pose_evaluation.py` scores (docs/spec.md 7).
+    #[arg(long, conflicts_with_all = ["predictor", "net_size", "iterations", "coarse", "refiner", "sigma", "seed", "mesh_points"])]
     pub predictions: Option<PathBuf>,
     /// Coarse network weights (with --predictor network).
     #[arg(long)]
@@ -73,9 +81,18 @@ pub struct EvalArgs {
     /// Seed of the noisy predictor.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// Profile of a pipeline run.
-    #[arg(long, value_enum, default_value = "release")]
-    pub profile: ProfileArg,
+    /// Profile: of a pipeline run (default release), or the scoring of
+    /// --predictions (default paper; release-single-image scores as
+    /// release).
+    #[arg(long, value_enum)]
+    pub profile: Option<ProfileArg>,
+    /// Mesh points of a pipeline run, also the points its errors average
+    /// over (default: the profile's, release-trimesh for the release
+    /// profiles over each class's mesh database; the embedded demo's chair
+    /// has fewer release vertices than the released sample_points' 2000, so
+    /// --demo defaults to mesh-vertices).
+    #[arg(long, value_enum)]
+    pub mesh_points: Option<MeshPointsArg>,
     /// Refiner iterations (default: the profile's).
     #[arg(long)]
     pub iterations: Option<usize>,
@@ -193,15 +210,17 @@ fn finish(
 
 /// The configuration of a pipeline run from the arguments.
 fn run_config(a: &EvalArgs, kind: DsKind) -> Result<Config> {
-    let mut config = match a.profile {
-        // Evaluation takes each mesh's own vertex list (the released
-        // MeshDataBase points are not wired into eval yet).
-        ProfileArg::Release | ProfileArg::ReleaseSingleImage => Config {
-            mesh_points: crate::base::config::MeshPointsSource::MeshVertices,
-            ..Config::new(a.profile.into(), kind)
-        },
-        ProfileArg::Paper => Config::paper(kind),
-    };
+    use crate::base::config::MeshPointsSource;
+    let profile = a.profile.unwrap_or(ProfileArg::Release);
+    let mut config = Config::new(profile.into(), kind);
+    match a.mesh_points {
+        Some(MeshPointsArg::MeshVertices) => config.mesh_points = MeshPointsSource::MeshVertices,
+        Some(MeshPointsArg::ReleaseTrimesh) => {
+            config.mesh_points = MeshPointsSource::ReleaseTrimesh
+        }
+        None if demo_count(a)?.is_some() => config.mesh_points = MeshPointsSource::MeshVertices,
+        None => {}
+    }
     if let Some(n) = a.iterations {
         config.n_refiner = n;
     }
@@ -322,13 +341,33 @@ pub fn run(a: EvalArgs) -> Result<i32> {
             (prepare()?, d)
         }
     };
-    let meshes = MeshDb::for_samples(&ds.root, &ds.samples, &loc);
     let res = match &a.predictions {
         Some(p) => {
             let preds = read_predictions(p)?;
-            score_predictions(&ds, &preds, &meshes, shard, !a.quiet)?
+            match a.profile.unwrap_or(ProfileArg::Paper) {
+                ProfileArg::Paper => {
+                    let meshes = MeshDb::for_samples(&ds.root, &ds.samples, &loc);
+                    score_predictions(&ds, &preds, &meshes, shard, !a.quiet)?
+                }
+                ProfileArg::Release | ProfileArg::ReleaseSingleImage => {
+                    let mut meshes = MeshDb::new(Default::default());
+                    meshes.set_release_points(ReleasePoints::for_samples(
+                        &ds.root,
+                        &ds.samples,
+                        &loc,
+                    ));
+                    let scoring = Scoring::release(kind);
+                    score_predictions_with(&ds, &preds, &meshes, scoring, shard, !a.quiet)?
+                }
+            }
         }
-        None => run_pipeline(&a, &ds, &meshes, kind, shard)?,
+        None => {
+            let mut meshes = MeshDb::for_samples(&ds.root, &ds.samples, &loc);
+            if run_config(&a, kind)?.mesh_points == MeshPointsSource::ReleaseTrimesh {
+                meshes.set_release_points(ReleasePoints::for_samples(&ds.root, &ds.samples, &loc));
+            }
+            run_pipeline(&a, &ds, &meshes, kind, shard)?
+        }
     };
     finish(&a, out, &res, shard, ds.samples.len())
 }

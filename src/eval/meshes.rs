@@ -8,7 +8,9 @@ use std::sync::{Arc, OnceLock};
 
 use rayon::prelude::*;
 
+use crate::base::geometry::Vec3;
 use crate::eval::datasets::Sample;
+use crate::eval::release_points::ReleasePoints;
 use crate::io::mesh::{LoadOptions, Mesh};
 use crate::stages::render::Renderer;
 use crate::{Error, Result};
@@ -76,6 +78,7 @@ pub struct MeshDb {
     entries: HashMap<String, Entry>,
     paths: HashMap<String, PathBuf>,
     failed: HashMap<String, Arc<Error>>,
+    release: Option<Arc<ReleasePoints>>,
 }
 
 impl MeshDb {
@@ -86,7 +89,44 @@ impl MeshDb {
             entries: HashMap::new(),
             paths: HashMap::new(),
             failed: HashMap::new(),
+            release: None,
         }
+    }
+
+    /// Attach the release mesh databases (the points release-trimesh runs
+    /// and release scoring use, [`ReleasePoints`]).
+    pub fn set_release_points(&mut self, points: ReleasePoints) {
+        self.release = Some(Arc::new(points));
+    }
+
+    /// The release mesh databases, when attached.
+    pub fn release_points(&self) -> Option<&ReleasePoints> {
+        self.release.as_deref()
+    }
+
+    /// The padded release points of mesh `id` (see
+    /// [`ReleasePoints::padded`]); an error when no release databases are
+    /// attached.
+    pub fn release_padded(&self, id: &str) -> std::result::Result<Arc<Vec<Vec3<f64>>>, Arc<Error>> {
+        self.release_db()?.padded(id)
+    }
+
+    /// The release metric points of mesh `id` ([`ReleasePoints::metric_points`]).
+    pub fn release_metric_points(
+        &self,
+        id: &str,
+    ) -> std::result::Result<Vec<Vec3<f64>>, Arc<Error>> {
+        self.release_db()?.metric_points(id)
+    }
+
+    fn release_db(&self) -> std::result::Result<&ReleasePoints, Arc<Error>> {
+        self.release.as_deref().ok_or_else(|| {
+            Arc::new(Error::invalid(
+                "mesh database",
+                "release-trimesh points and release scoring need the release mesh databases \
+                 (MeshDb::set_release_points)",
+            ))
+        })
     }
 
     /// Every mesh `samples` use, located by `locator` under `root`, loaded in

@@ -1,6 +1,8 @@
 //! Predictions files: JSON lines `{"id": .., "TCO": 4x4, "K": 3x3, "box":
-//! [x1, y1, x2, y2]}` in the frame of the dataset's annotation (the sample's
-//! `image_size`); blank lines are skipped.
+//! [x1, y1, x2, y2]}`; blank lines are skipped. For the paper scoring they
+//! are in the frame of the dataset's annotation (the sample's
+//! `image_size`), for the release scoring in the released evaluation's
+//! preprocessed frame (SPEC 7, [`crate::eval::scoring::Scoring`]).
 
 use std::collections::HashMap;
 use std::path::Path;

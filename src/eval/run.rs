@@ -8,6 +8,8 @@ use std::sync::Arc;
 
 use rayon::prelude::*;
 
+use crate::base::config::MeshPointsSource;
+use crate::base::geometry::Vec3;
 use crate::dump::IntoDumpData;
 use crate::eval::datasets::{Dataset, Sample};
 use crate::eval::meshes::MeshDb;
@@ -19,6 +21,7 @@ use crate::eval::scoring::{
 };
 use crate::eval::shard::shard_indices;
 use crate::io::picture::Picture;
+use crate::pipeline::MeshPoints;
 use crate::pipeline::{DumpLevel, Observation, Pipeline};
 use crate::stages::render::Renderer;
 use crate::{BBox, Config, Error, Intrinsics, Pose, Real, Result};
@@ -73,13 +76,40 @@ fn run_one<T: Real + IntoDumpData>(
     s: &Sample,
     index: usize,
     renderer: Arc<Renderer>,
+    meshes: &MeshDb,
     opts: &RunOptions<T>,
 ) -> Result<ImageResult> {
     let target = opts.config.full_image_size();
     let (pic, k_gt, box_gt) = load_observation(s, target)?;
     let hw = (pic.height, pic.width);
     let mesh = renderer.mesh_arc();
-    let mut pipe = Pipeline::<T>::new(opts.config.clone(), renderer, hw)?;
+    // The metric points follow the run's points (SPEC 7): the padded
+    // release points in float32 with release-trimesh, else the mesh's
+    // vertex list.
+    let (mut pipe, release_points) = match opts.config.mesh_points {
+        MeshPointsSource::MeshVertices => {
+            (Pipeline::<T>::new(opts.config.clone(), renderer, hw)?, None)
+        }
+        MeshPointsSource::ReleaseTrimesh => {
+            let padded = meshes.release_padded(&s.mesh_id).map_err(|e| {
+                Error::invalid(
+                    format!("release mesh points of {}", s.mesh_id),
+                    e.to_string(),
+                )
+            })?;
+            let points = MeshPoints::<T>::from_padded(&opts.config, &padded)?;
+            let metric: Vec<Vec3<f64>> =
+                padded.iter().map(|p| p.map(|v| v as f32 as f64)).collect();
+            (
+                Pipeline::<T>::with_points(opts.config.clone(), renderer, hw, points)?,
+                Some(metric),
+            )
+        }
+    };
+    let points: &[Vec3<f64>] = match &release_points {
+        Some(p) => p,
+        None => mesh.vertices(),
+    };
     pipe.dump_level = DumpLevel::Geometry;
     let obs = Observation {
         image: pic.to_tensor::<T>(),
@@ -94,7 +124,7 @@ fn run_one<T: Real + IntoDumpData>(
             k_gt,
             pose_pred: pose.cast(),
             k_pred: k.cast(),
-            points: mesh.vertices(),
+            points,
             box_gt,
             box_pred: box_gt,
             img_hw: hw,
@@ -152,7 +182,7 @@ where
                     error,
                 })
                 .and_then(|rend| {
-                    run_one(s, i, rend, opts).map_err(|e| FailureReason::Image(Arc::new(e)))
+                    run_one(s, i, rend, meshes, opts).map_err(|e| FailureReason::Image(Arc::new(e)))
                 })
                 .map_err(|reason| ImageFailure {
                     index: i,

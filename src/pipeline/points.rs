@@ -89,9 +89,18 @@ impl<T: Real> MeshPoints<T> {
             )
         })?;
         let padded = gather_points(verts, &pads[index])?;
+        Self::from_padded(config, &padded)
+    }
+
+    /// The released rule on one mesh's points already padded to its
+    /// database's largest mesh (`mesh_db.select(labels).points`): init =
+    /// all of them, crop = `sample_points(n)` of them (the release's
+    /// assertion when there are fewer than `n`).
+    pub fn from_padded(config: &Config, padded: &[Vec3<f64>]) -> Result<Self> {
+        check_nonempty("padded mesh points", padded)?;
         let n_max = padded.len();
         let crop = match config.crop_points {
-            CropPoints::All => padded.clone(),
+            CropPoints::All => padded.to_vec(),
             CropPoints::Subset(k) => {
                 if k > n_max {
                     return Err(Error::invalid(
@@ -104,11 +113,11 @@ impl<T: Real> MeshPoints<T> {
                         ),
                     ));
                 }
-                gather_points(&padded, &release_choice_ids(n_max, k)?)?
+                gather_points(padded, &release_choice_ids(n_max, k)?)?
             }
         };
         Ok(MeshPoints {
-            init: cast(&padded),
+            init: cast(padded),
             crop: cast(&crop),
         })
     }

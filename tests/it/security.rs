@@ -655,12 +655,12 @@ fn d10_conflicting_options_are_refused() {
                 "eval",
                 "--predictions",
                 "x.jsonl",
-                "--profile",
-                "paper",
+                "--mesh-points",
+                "mesh-vertices",
                 "--out",
                 o,
             ],
-            "--profile",
+            "--mesh-points",
         ),
         (
             vec![
