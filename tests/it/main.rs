@@ -21,6 +21,7 @@ mod pipeline_loop;
 mod preprocess_release;
 mod readme;
 mod release_points;
+mod released_eval;
 mod render_bvh;
 mod render_cli;
 mod render_errors;
