@@ -46,10 +46,16 @@ pub struct ReleaseDatabase {
     pub meshes: Vec<(String, PathBuf)>,
 }
 
+/// A mesh's padded points, or why they are unavailable (shared).
+pub type Padded = std::result::Result<Arc<Vec<Vec3<f64>>>, Arc<Error>>;
+
+/// A database, or the mesh ids it fails and why.
+type Listed = std::result::Result<ReleaseDatabase, (Vec<String>, Arc<Error>)>;
+
 /// The padded points of every mesh of the databases the samples use.
 #[derive(Debug, Default)]
 pub struct ReleasePoints {
-    padded: HashMap<String, std::result::Result<Arc<Vec<Vec3<f64>>>, Arc<Error>>>,
+    padded: HashMap<String, Padded>,
     databases: Vec<ReleaseDatabase>,
 }
 
@@ -141,8 +147,7 @@ impl ReleasePoints {
     /// padded. A database that cannot be listed or read is recorded as the
     /// failure of its meshes (and of the samples' meshes it lacks).
     pub fn for_samples(root: &Path, samples: &[Sample], locator: &MeshLocator) -> ReleasePoints {
-        let mut dbs: Vec<std::result::Result<ReleaseDatabase, (Vec<String>, Arc<Error>)>> =
-            Vec::new();
+        let mut dbs: Vec<Listed> = Vec::new();
         match locator {
             MeshLocator::Pix3d => {
                 let mut classes: Vec<&str> = Vec::new();
@@ -241,7 +246,7 @@ impl ReleasePoints {
 
     /// The padded float64 points of mesh `id` (its trimesh vertices, then
     /// its padding duplicates), or why they are unavailable.
-    pub fn padded(&self, id: &str) -> std::result::Result<Arc<Vec<Vec3<f64>>>, Arc<Error>> {
+    pub fn padded(&self, id: &str) -> Padded {
         self.padded.get(id).cloned().unwrap_or_else(|| {
             Err(Arc::new(Error::Missing {
                 what: format!("mesh {id:?} in the release mesh database of its class"),
