@@ -34,8 +34,45 @@ use rayon::prelude::*;
 use crate::base::geometry::Vec3;
 use crate::base::nprandom::{gather_points, release_padding_ids};
 use crate::eval::datasets::Sample;
-use crate::eval::meshes::MeshLocator;
 use crate::{Error, Result};
+
+/// Where a sample's mesh file is.
+#[derive(Debug, Clone, PartialEq)]
+pub enum MeshLocator {
+    /// Pix3D layout under the dataset root:
+    /// `root/model/<category>/<name>/model.obj`, `name` = the mesh id
+    /// without its `_<CATEGORY>` suffix.
+    Pix3d,
+    /// A directory holding `<mesh_id>.obj` or `<mesh_id>/model.obj`.
+    Dir(PathBuf),
+}
+
+impl MeshLocator {
+    /// The mesh file of `sample` in a dataset rooted at `root`.
+    pub fn path(&self, root: &Path, sample: &Sample) -> PathBuf {
+        match self {
+            MeshLocator::Pix3d => {
+                let suffix = format!("_{}", sample.category.to_ascii_uppercase());
+                let name = sample
+                    .mesh_id
+                    .strip_suffix(&suffix)
+                    .unwrap_or(&sample.mesh_id);
+                root.join("model")
+                    .join(&sample.category)
+                    .join(name)
+                    .join("model.obj")
+            }
+            MeshLocator::Dir(d) => {
+                let flat = d.join(format!("{}.obj", sample.mesh_id));
+                if flat.exists() {
+                    flat
+                } else {
+                    d.join(&sample.mesh_id).join("model.obj")
+                }
+            }
+        }
+    }
+}
 
 /// One mesh database: the meshes' labels and OBJ files, in database order.
 #[derive(Debug, Clone, PartialEq)]

@@ -145,6 +145,10 @@ fn missing_image_is_a_failure_and_cli_exits_1() {
             "1",
             "--net-size",
             "60x80",
+            // The demo chair has 1923 release vertices, under the released
+            // sample_points' 2000.
+            "--mesh-points",
+            "mesh-vertices",
             "--pix3d",
         ])
         .arg(&root)
