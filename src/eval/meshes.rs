@@ -8,48 +8,14 @@ use std::sync::{Arc, OnceLock};
 
 use rayon::prelude::*;
 
+use crate::base::geometry::Vec3;
 use crate::eval::datasets::Sample;
+use crate::eval::release_points::ReleasePoints;
 use crate::io::mesh::{LoadOptions, Mesh};
 use crate::stages::render::Renderer;
 use crate::{Error, Result};
 
-/// Where a sample's mesh file is.
-#[derive(Debug, Clone, PartialEq)]
-pub enum MeshLocator {
-    /// Pix3D layout under the dataset root:
-    /// `root/model/<category>/<name>/model.obj`, `name` = the mesh id
-    /// without its `_<CATEGORY>` suffix.
-    Pix3d,
-    /// A directory holding `<mesh_id>.obj` or `<mesh_id>/model.obj`.
-    Dir(PathBuf),
-}
-
-impl MeshLocator {
-    /// The mesh file of `sample` in a dataset rooted at `root`.
-    pub fn path(&self, root: &Path, sample: &Sample) -> PathBuf {
-        match self {
-            MeshLocator::Pix3d => {
-                let suffix = format!("_{}", sample.category.to_ascii_uppercase());
-                let name = sample
-                    .mesh_id
-                    .strip_suffix(&suffix)
-                    .unwrap_or(&sample.mesh_id);
-                root.join("model")
-                    .join(&sample.category)
-                    .join(name)
-                    .join("model.obj")
-            }
-            MeshLocator::Dir(d) => {
-                let flat = d.join(format!("{}.obj", sample.mesh_id));
-                if flat.exists() {
-                    flat
-                } else {
-                    d.join(&sample.mesh_id).join("model.obj")
-                }
-            }
-        }
-    }
-}
+pub use crate::eval::release_points::MeshLocator;
 
 /// One loaded mesh and its renderer, built on first use.
 #[derive(Debug)]
@@ -76,6 +42,7 @@ pub struct MeshDb {
     entries: HashMap<String, Entry>,
     paths: HashMap<String, PathBuf>,
     failed: HashMap<String, Arc<Error>>,
+    release: Option<Arc<ReleasePoints>>,
 }
 
 impl MeshDb {
@@ -86,7 +53,44 @@ impl MeshDb {
             entries: HashMap::new(),
             paths: HashMap::new(),
             failed: HashMap::new(),
+            release: None,
         }
+    }
+
+    /// Attach the release mesh databases (the points release-trimesh runs
+    /// and release scoring use, [`ReleasePoints`]).
+    pub fn set_release_points(&mut self, points: ReleasePoints) {
+        self.release = Some(Arc::new(points));
+    }
+
+    /// The release mesh databases, when attached.
+    pub fn release_points(&self) -> Option<&ReleasePoints> {
+        self.release.as_deref()
+    }
+
+    /// The padded release points of mesh `id` (see
+    /// [`ReleasePoints::padded`]); an error when no release databases are
+    /// attached.
+    pub fn release_padded(&self, id: &str) -> std::result::Result<Arc<Vec<Vec3<f64>>>, Arc<Error>> {
+        self.release_db()?.padded(id)
+    }
+
+    /// The release metric points of mesh `id` ([`ReleasePoints::metric_points`]).
+    pub fn release_metric_points(
+        &self,
+        id: &str,
+    ) -> std::result::Result<Vec<Vec3<f64>>, Arc<Error>> {
+        self.release_db()?.metric_points(id)
+    }
+
+    fn release_db(&self) -> std::result::Result<&ReleasePoints, Arc<Error>> {
+        self.release.as_deref().ok_or_else(|| {
+            Arc::new(Error::invalid(
+                "mesh database",
+                "release-trimesh points and release scoring need the release mesh databases \
+                 (MeshDb::set_release_points)",
+            ))
+        })
     }
 
     /// Every mesh `samples` use, located by `locator` under `root`, loaded

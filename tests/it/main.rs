@@ -23,6 +23,7 @@ mod pix3d_mini;
 mod preprocess_release;
 mod readme;
 mod release_points;
+mod released_eval;
 mod render_bvh;
 mod render_cli;
 mod render_errors;
