@@ -8,11 +8,11 @@ use serde_json::{json, Value};
 use super::args::parse_numbers;
 use crate::base::config::{Config, DatasetKind, Profile};
 use crate::dump::names::{iter_name, IterTensor};
-use crate::dump::{Dump, IntoDumpData};
+use crate::dump::{Dump, DumpWriter, IntoDumpData};
 use crate::eval::predictor::PredictorChoice;
 use crate::io::mesh::{LoadOptions, Mesh};
 use crate::io::picture::Picture;
-use crate::pipeline::{DumpLevel, Observation, Pipeline, Predictor, RunResult};
+use crate::pipeline::{DumpLevel, Observation, Pipeline, Predictor, RunResult, Step};
 use crate::stages::network::ResNetConfig;
 use crate::stages::render::Renderer;
 use crate::{BBox, Error, Intrinsics, Pose, Real, Result};
@@ -842,7 +842,9 @@ fn run_typed<T: Real + IntoDumpData>(args: &RunArgs, prep: Prepared) -> Result<i
         points,
     )?;
     pipe.dump_level = args.dump_level.into();
-    pipe.keep_dump = args.dump.is_some();
+    // --dump streams the tensors to the file's scratch file as the run
+    // goes (DumpWriter); nothing per iteration is kept in memory.
+    pipe.keep_dump = false;
     let obs = Observation {
         image: picture.to_tensor::<T>(),
         bbox: bbox.cast(),
@@ -901,14 +903,23 @@ fn run_typed<T: Real + IntoDumpData>(args: &RunArgs, prep: Prepared) -> Result<i
             dump.meta.insert(key.into(), v);
         }
     };
-    let mut result = match pipe.run_partial(&obs, predictor.as_mut()) {
+    let mut writer = args.dump.as_deref().map(DumpWriter::create).transpose()?;
+    let outcome = match writer.as_mut() {
+        Some(w) => pipe.run_partial_streaming(&obs, predictor.as_mut(), w),
+        None => pipe.run_partial(&obs, predictor.as_mut()),
+    };
+    let mut result = match outcome {
         Ok(r) => r,
         Err(failure) => {
             let mut e = failure.located_error();
-            if let Some(d) = &args.dump {
+            if failure.step == Some(Step::Dump) {
+                // The dump itself could not be written: nothing to keep.
+                return Err(e);
+            }
+            if let (Some(d), Some(w)) = (&args.dump, writer) {
                 let mut dump = failure.dump;
                 annotate(&mut dump);
-                dump.write(d)?;
+                w.finish(&dump.meta)?;
                 if let Error::Invalid { detail, .. } = &mut e {
                     detail.push_str(&format!(
                         " (the dump of the run up to this failure, marked incomplete, is in {})",
@@ -921,12 +932,10 @@ fn run_typed<T: Real + IntoDumpData>(args: &RunArgs, prep: Prepared) -> Result<i
             return Err(e);
         }
     };
-    if let Some(d) = &args.dump {
-        // Moved out, not cloned: an images-level dump is megabytes per
-        // iteration.
-        let mut dump = std::mem::take(&mut result.dump);
-        annotate(&mut dump);
-        dump.write(d)?;
+    if let Some(w) = writer {
+        // The tensors are on disk already; the metadata completes them.
+        annotate(&mut result.dump);
+        w.finish(&result.dump.meta)?;
     }
     let pred_input = (result.pose.cast::<f64>(), map.k_inv(&result.k.cast()));
     if let Some(o) = &args.overlay {

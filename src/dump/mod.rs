@@ -10,6 +10,10 @@
 //!
 //! Architecture invariant: a dump's bytes depend only on the run's inputs,
 //! never on the thread count or the wall clock.
+//!
+//! A [`Dump`] holds its tensors in memory; a [`DumpWriter`] sends each one
+//! to disk as it is pushed (the CLI's `run --dump`: memory independent of
+//! the iteration count) and writes the same bytes.
 
 pub mod compare;
 pub mod names;
@@ -121,20 +125,7 @@ impl Dump {
 
     /// Serialise to safetensors bytes (deterministic).
     pub fn to_bytes(&self) -> Result<Vec<u8>> {
-        let mut meta = self.meta.clone();
-        meta.insert(
-            "order".into(),
-            Value::Array(
-                self.tensors
-                    .iter()
-                    .map(|t| Value::String(t.name.clone()))
-                    .collect(),
-            ),
-        );
-        let meta_str = serde_json::to_string(&Value::Object(meta))
-            .map_err(|e| Error::format("dump metadata", e.to_string()))?;
-        let mut info = HashMap::new();
-        info.insert("focalpose".to_string(), meta_str);
+        let info = metadata_info(&self.meta, self.tensors.iter().map(|t| t.name.as_str()))?;
         crate::io::safetensors::serialize(&self.tensors, Some(info))
     }
 
@@ -204,6 +195,92 @@ impl Dump {
     }
 }
 
+/// A dump written while the run goes: every pushed tensor goes to disk at
+/// once ([`crate::io::safetensors::StreamWriter`]: an anonymous scratch
+/// file in the destination's folder), so a run's memory does not grow with
+/// its iteration count. [`DumpWriter::finish`] writes the file, with the
+/// metadata given then, atomically; its bytes are those [`Dump::write`]
+/// writes for the same pushes and metadata. Dropped unfinished (an error),
+/// it leaves nothing on disk.
+///
+/// A push that fails (a full disk) is kept: later pushes are skipped,
+/// [`DumpWriter::failed`] says so and `finish` returns the error (or, once
+/// it was taken with [`DumpWriter::take_error`], refuses to write a dump
+/// that would silently lack tensors).
+pub struct DumpWriter {
+    stream: crate::io::safetensors::StreamWriter,
+    error: Option<Error>,
+    failed: bool,
+}
+
+impl DumpWriter {
+    /// Start a dump at `path` (refused at once when `path` exists and is
+    /// not a regular file).
+    pub fn create(path: &Path) -> Result<Self> {
+        Ok(DumpWriter {
+            stream: crate::io::safetensors::StreamWriter::create(path)?,
+            error: None,
+            failed: false,
+        })
+    }
+
+    /// Append a tensor, as [`Dump::push`] (a name already present is
+    /// replaced in place).
+    pub fn push<E: IntoDumpData>(&mut self, name: &str, shape: &[usize], data: Vec<E>) {
+        if !self.failed {
+            if let Err(e) = self.stream.push(name, shape, &E::into_dump(data)) {
+                self.error = Some(e);
+                self.failed = true;
+            }
+        }
+    }
+
+    /// True once a push has failed.
+    pub fn failed(&self) -> bool {
+        self.failed
+    }
+
+    /// The error of the push that failed, taken out (once).
+    pub fn take_error(&mut self) -> Option<Error> {
+        self.error.take()
+    }
+
+    /// Write the dump with `meta` (its `order` is the push order), or
+    /// return the error of a failed push.
+    pub fn finish(self, meta: &serde_json::Map<String, Value>) -> Result<()> {
+        if let Some(e) = self.error {
+            return Err(e);
+        }
+        if self.failed {
+            return Err(Error::invalid(
+                "dump",
+                "a tensor could not be written to the dump's scratch file (reported before): \
+                 no dump written",
+            ));
+        }
+        let info = metadata_info(meta, self.stream.names())?;
+        self.stream.finish(Some(info))
+    }
+}
+
+/// The safetensors metadata of a dump: the one key `focalpose` holding
+/// `meta` plus `order`, the tensor names in pipeline order.
+fn metadata_info<'a>(
+    meta: &serde_json::Map<String, Value>,
+    order: impl Iterator<Item = &'a str>,
+) -> Result<HashMap<String, String>> {
+    let mut meta = meta.clone();
+    meta.insert(
+        "order".into(),
+        Value::Array(order.map(|n| Value::String(n.to_string())).collect()),
+    );
+    let meta_str = serde_json::to_string(&Value::Object(meta))
+        .map_err(|e| Error::format("dump metadata", e.to_string()))?;
+    let mut info = HashMap::new();
+    info.insert("focalpose".to_string(), meta_str);
+    Ok(info)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -228,5 +305,51 @@ mod tests {
         assert!(matches!(e, Error::Format { .. }), "{e}");
         let e = Dump::from_bytes(b"", "x.safetensors").unwrap_err();
         assert!(e.to_string().contains("x.safetensors"));
+    }
+
+    #[test]
+    fn writer_writes_the_bytes_of_write() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut d = Dump::new();
+        d.meta
+            .insert("profile".into(), Value::String("paper".into()));
+        let p = dir.path().join("w.safetensors");
+        let mut w = DumpWriter::create(&p).unwrap();
+        fn both<E: IntoDumpData>(d: &mut Dump, w: &mut DumpWriter, name: &str, v: Vec<E>) {
+            d.push(name, &[v.len()], v.clone());
+            w.push(name, &[v.len()], v);
+        }
+        both(&mut d, &mut w, "zeta", vec![1.5f32, -0.0]);
+        both(&mut d, &mut w, "alpha", vec![f64::MIN_POSITIVE, 3.0]);
+        both(&mut d, &mut w, "mid", vec![1u8, 2, 255]);
+        // A name pushed again is replaced in place.
+        both(&mut d, &mut w, "zeta", vec![2.5f32, 1.0, 7.0]);
+        both(&mut d, &mut w, "ids", vec![u32::MAX, 0]);
+        assert!(!w.failed());
+        w.finish(&d.meta).unwrap();
+        assert_eq!(std::fs::read(&p).unwrap(), d.to_bytes().unwrap());
+    }
+
+    #[test]
+    fn a_failed_push_is_kept_and_finish_returns_it() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("w.safetensors");
+        let mut w = DumpWriter::create(&p).unwrap();
+        w.push("bad", &[3], vec![1.0f32]);
+        assert!(w.failed());
+        w.push("good", &[1], vec![1.0f32]);
+        let e = w.take_error().unwrap();
+        assert!(e.to_string().contains("bad"), "{e}");
+        assert!(w.failed());
+        let e = w.finish(&serde_json::Map::new()).unwrap_err();
+        assert!(e.to_string().contains("no dump written"), "{e}");
+        assert!(!p.exists());
+        // Not taken: finish returns the push's own error.
+        let mut w = DumpWriter::create(&p).unwrap();
+        w.push("bad", &[3], vec![1.0f32]);
+        let e = w.finish(&serde_json::Map::new()).unwrap_err();
+        assert!(e.to_string().contains("bad"), "{e}");
+        assert!(!p.exists());
+        assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 0);
     }
 }

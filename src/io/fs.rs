@@ -13,7 +13,10 @@
 //! destination. A rename replaces a symlink itself, never its target, so a
 //! planted link cannot redirect the write. A destination that exists and is
 //! not a regular file (a device, a FIFO, a directory, a symlink) is refused.
-//! No half-written output is ever left at the destination.
+//! No half-written output is ever left at the destination. An output
+//! written in pieces (a dump streamed while a run goes) uses the same path
+//! through [`AtomicFile`]; its scratch data lives in an anonymous file of
+//! the destination's folder ([`scratch_file_for`]).
 
 use std::io::{Read, Write};
 use std::path::{Path, PathBuf};
@@ -138,28 +141,84 @@ pub fn check_output_target(path: &Path) -> Result<()> {
 /// exclusive temporary file in the same folder, synced, then renamed over
 /// `path`. Refuses a `path` that exists and is not a regular file.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    check_output_target(path)?;
-    let dir = parent_dir(path);
-    let name = path.file_name().unwrap_or_default().to_string_lossy();
-    // A replaced file keeps its permissions; a new one gets rw-r--r--
-    // (the temporary file itself is created 0600 until then).
-    let perms = std::fs::metadata(path).ok().map(|m| m.permissions());
-    let mut tmp = tempfile::Builder::new()
-        .prefix(&format!(".{name}."))
-        .suffix(".tmp")
-        .tempfile_in(&dir)
-        .map_err(|e| Error::io(&dir, e))?;
-    if let Some(perms) = perms.or_else(default_permissions) {
-        tmp.as_file()
-            .set_permissions(perms)
-            .map_err(|e| Error::io(path, e))?;
+    let mut f = AtomicFile::create(path)?;
+    f.write_all(bytes)?;
+    f.commit()
+}
+
+/// An output file written in pieces and put in place atomically: the
+/// streaming form of [`write_atomic`], with the same rules (an exclusive
+/// temporary file with an unpredictable name in the destination's folder,
+/// synced and renamed over the destination by [`AtomicFile::commit`]; a
+/// destination that is not a regular file refused, at creation and again
+/// just before the rename). Dropped without a commit, the temporary file is
+/// removed and the destination is untouched.
+pub struct AtomicFile {
+    path: PathBuf,
+    tmp: tempfile::NamedTempFile,
+}
+
+impl AtomicFile {
+    /// Start writing `path` (see the type's docs).
+    pub fn create(path: &Path) -> Result<Self> {
+        check_output_target(path)?;
+        let dir = parent_dir(path);
+        let name = path.file_name().unwrap_or_default().to_string_lossy();
+        // A replaced file keeps its permissions; a new one gets rw-r--r--
+        // (the temporary file itself is created 0600 until then).
+        let perms = std::fs::metadata(path).ok().map(|m| m.permissions());
+        let tmp = tempfile::Builder::new()
+            .prefix(&format!(".{name}."))
+            .suffix(".tmp")
+            .tempfile_in(&dir)
+            .map_err(|e| Error::io(&dir, e))?;
+        if let Some(perms) = perms.or_else(default_permissions) {
+            tmp.as_file()
+                .set_permissions(perms)
+                .map_err(|e| Error::io(path, e))?;
+        }
+        Ok(AtomicFile {
+            path: path.to_path_buf(),
+            tmp,
+        })
     }
-    tmp.write_all(bytes).map_err(|e| Error::io(path, e))?;
-    tmp.as_file().sync_all().map_err(|e| Error::io(path, e))?;
-    // Checked again just before the rename: the window is the write above.
-    check_output_target(path)?;
-    tmp.persist(path).map_err(|e| Error::io(path, e.error))?;
-    Ok(())
+
+    /// Append `bytes`.
+    pub fn write_all(&mut self, bytes: &[u8]) -> Result<()> {
+        self.tmp
+            .write_all(bytes)
+            .map_err(|e| Error::io(&self.path, e))
+    }
+
+    /// Append everything `r` yields (a bounded copy buffer, never the whole
+    /// stream in memory).
+    pub fn copy_from(&mut self, r: &mut impl Read) -> Result<u64> {
+        std::io::copy(r, &mut self.tmp).map_err(|e| Error::io(&self.path, e))
+    }
+
+    /// Sync the temporary file and rename it over the destination.
+    pub fn commit(self) -> Result<()> {
+        let path = self.path;
+        self.tmp
+            .as_file()
+            .sync_all()
+            .map_err(|e| Error::io(&path, e))?;
+        // Checked again just before the rename: the window is the writes.
+        check_output_target(&path)?;
+        self.tmp
+            .persist(&path)
+            .map_err(|e| Error::io(&path, e.error))?;
+        Ok(())
+    }
+}
+
+/// An anonymous scratch file in the folder of the output `path` (same file
+/// system as the output, never a RAM-backed `/tmp`): on Linux it has no name
+/// at all (`O_TMPFILE`), elsewhere it is created exclusively and unlinked at
+/// once, so nothing is left behind even when the process is killed.
+pub fn scratch_file_for(path: &Path) -> Result<std::fs::File> {
+    let dir = parent_dir(path);
+    tempfile::tempfile_in(&dir).map_err(|e| Error::io(&dir, e))
 }
 
 /// Permissions of a new output: rw-r--r-- on Unix (elsewhere the

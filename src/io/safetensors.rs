@@ -2,11 +2,16 @@
 //! raw outputs all read and write through [`parse`] and [`serialize`], and
 //! every little-endian conversion of the crate is here.
 //!
+//! Writers: [`serialize`] (bytes in memory) and [`StreamWriter`] (tensor
+//! by tensor through a scratch file, for outputs too large to hold, such as
+//! a long run's dump); both give the same bytes.
+//!
 //! Element counts are bounded from the header (`max_tensor_elements`)
 //! before any element is converted. Tensors come back sorted by name;
 //! callers that keep another order record it in the metadata.
 
 use std::collections::HashMap;
+use std::io::{Read, Seek, SeekFrom, Write};
 
 use safetensors::tensor::{Dtype, TensorView};
 use safetensors::SafeTensors;
@@ -207,6 +212,193 @@ pub fn serialize(
         .map_err(|e| Error::invalid("safetensors serialization", e.to_string()))
 }
 
+/// The header of a safetensors file (the 8-byte length, the JSON header
+/// padded with spaces to a multiple of 8) for tensors given as
+/// `(name, dtype, shape)` in any order, and the order their data follows
+/// it in: indices into `tensors`, sorted by descending dtype alignment, then
+/// by name. This is the layout `safetensors::serialize` writes (version
+/// 0.8, `prepare`), rebuilt from the shapes alone so that the data can be
+/// streamed; `stream_writer_matches_serialize` checks the bytes.
+fn header_and_order(
+    tensors: &[(&str, Dtype, &[usize])],
+    metadata: Option<HashMap<String, String>>,
+) -> Result<(Vec<u8>, Vec<usize>)> {
+    let mut order: Vec<usize> = (0..tensors.len()).collect();
+    order.sort_by(|&a, &b| {
+        let (an, ad, _) = tensors[a];
+        let (bn, bd, _) = tensors[b];
+        bd.cmp(&ad).then(an.cmp(bn))
+    });
+    let mut infos = Vec::with_capacity(order.len());
+    let mut offset = 0usize;
+    for &i in &order {
+        let (name, dtype, shape) = tensors[i];
+        let bits = shape
+            .iter()
+            .try_fold(dtype.bitsize(), |a, &d| a.checked_mul(d))
+            .filter(|b| b % 8 == 0)
+            .ok_or_else(|| {
+                Error::invalid(
+                    "safetensors tensor",
+                    format!("{name}: size overflows or is not whole bytes"),
+                )
+            })?;
+        let bytes = bits / 8;
+        let end = offset.checked_add(bytes).ok_or_else(|| {
+            Error::invalid("safetensors tensor", format!("{name}: offset overflows"))
+        })?;
+        infos.push((
+            name.to_string(),
+            safetensors::tensor::TensorInfo {
+                dtype,
+                shape: shape.to_vec(),
+                data_offsets: (offset, end),
+            },
+        ));
+        offset = end;
+    }
+    let meta = safetensors::tensor::Metadata::new(metadata, infos)
+        .map_err(|e| Error::invalid("safetensors serialization", e.to_string()))?;
+    let mut json = serde_json::to_string(&meta)
+        .map_err(|e| Error::invalid("safetensors serialization", e.to_string()))?
+        .into_bytes();
+    json.resize(json.len().next_multiple_of(8), b' ');
+    if json.len() > MAX_HEADER_BYTES {
+        return Err(Error::invalid(
+            "safetensors serialization",
+            format!(
+                "header of {} bytes over the format's {MAX_HEADER_BYTES}",
+                json.len()
+            ),
+        ));
+    }
+    let mut header = Vec::with_capacity(8 + json.len());
+    header.extend_from_slice(&(json.len() as u64).to_le_bytes());
+    header.extend_from_slice(&json);
+    Ok((header, order))
+}
+
+/// The safetensors crate's bound on the JSON header (100 MB).
+const MAX_HEADER_BYTES: usize = 100_000_000;
+
+/// Where a [`StreamWriter`] keeps one tensor: its bytes lie in the spool
+/// file at `offset..offset + len`.
+struct Spooled {
+    name: String,
+    dtype: Dtype,
+    shape: Vec<usize>,
+    offset: u64,
+    len: u64,
+}
+
+/// A safetensors file written tensor by tensor, in memory independent of
+/// the number and size of the tensors: each pushed tensor's bytes go at
+/// once to an anonymous scratch file in the destination's folder
+/// ([`crate::io::fs::scratch_file_for`]); [`StreamWriter::finish`] writes
+/// the header (the format puts it first) and copies the data in the
+/// format's order into the destination through
+/// [`crate::io::fs::AtomicFile`]. The bytes are those of [`serialize`] for
+/// the same tensors and metadata. Dropped without `finish`, nothing is
+/// left on disk.
+pub struct StreamWriter {
+    dest: std::path::PathBuf,
+    spool: std::io::BufWriter<std::fs::File>,
+    spool_len: u64,
+    tensors: Vec<Spooled>,
+    index: HashMap<String, usize>,
+}
+
+impl StreamWriter {
+    /// A writer for `dest` (refused at once when it exists and is not a
+    /// regular file).
+    pub fn create(dest: &std::path::Path) -> Result<Self> {
+        crate::io::fs::check_output_target(dest)?;
+        let spool = crate::io::fs::scratch_file_for(dest)?;
+        Ok(StreamWriter {
+            dest: dest.to_path_buf(),
+            spool: std::io::BufWriter::with_capacity(1 << 20, spool),
+            spool_len: 0,
+            tensors: Vec::new(),
+            index: HashMap::new(),
+        })
+    }
+
+    /// Append a tensor; a name already present is replaced, keeping its
+    /// place in [`StreamWriter::names`].
+    pub fn push(&mut self, name: &str, shape: &[usize], data: &Data) -> Result<()> {
+        let numel = shape.iter().try_fold(1usize, |a, &d| a.checked_mul(d));
+        if numel != Some(data.len()) {
+            return Err(Error::invalid(
+                "safetensors tensor",
+                format!(
+                    "{name}: shape {shape:?} does not hold {} elements",
+                    data.len()
+                ),
+            ));
+        }
+        let bytes = data.to_le_bytes();
+        self.spool
+            .write_all(&bytes)
+            .map_err(|e| Error::io(&self.dest, e))?;
+        let t = Spooled {
+            name: name.to_string(),
+            dtype: data.dtype(),
+            shape: shape.to_vec(),
+            offset: self.spool_len,
+            len: bytes.len() as u64,
+        };
+        self.spool_len += t.len;
+        match self.index.get(name) {
+            Some(&i) => self.tensors[i] = t,
+            None => {
+                self.index.insert(t.name.clone(), self.tensors.len());
+                self.tensors.push(t);
+            }
+        }
+        Ok(())
+    }
+
+    /// The names pushed so far, in the order they were first pushed.
+    pub fn names(&self) -> impl Iterator<Item = &str> {
+        self.tensors.iter().map(|t| t.name.as_str())
+    }
+
+    /// Write the file: header, then each tensor's bytes copied from the
+    /// spool in the format's order; atomically renamed into place.
+    pub fn finish(self, metadata: Option<HashMap<String, String>>) -> Result<()> {
+        let dest = self.dest;
+        let list: Vec<(&str, Dtype, &[usize])> = self
+            .tensors
+            .iter()
+            .map(|t| (t.name.as_str(), t.dtype, t.shape.as_slice()))
+            .collect();
+        let (header, order) = header_and_order(&list, metadata)?;
+        let spool = self
+            .spool
+            .into_inner()
+            .map_err(|e| Error::io(&dest, e.into_error()))?;
+        let mut out = crate::io::fs::AtomicFile::create(&dest)?;
+        out.write_all(&header)?;
+        for i in order {
+            let t = &self.tensors[i];
+            let mut src = &spool;
+            src.seek(SeekFrom::Start(t.offset))
+                .map_err(|e| Error::io(&dest, e))?;
+            let copied = out.copy_from(&mut src.take(t.len))?;
+            if copied != t.len {
+                return Err(Error::io(
+                    &dest,
+                    std::io::Error::new(
+                        std::io::ErrorKind::UnexpectedEof,
+                        format!("tensor {}: scratch file shorter than written", t.name),
+                    ),
+                ));
+            }
+        }
+        out.commit()
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -234,5 +426,81 @@ mod tests {
     fn zip_gets_a_hint() {
         let e = parse(b"PK\x03\x04rest", "w.safetensors", &Limits::default()).unwrap_err();
         assert!(e.to_string().contains("zip archive"), "{e}");
+    }
+
+    fn stream_bytes(ts: &[NamedTensor], meta: Option<HashMap<String, String>>) -> Vec<u8> {
+        let d = tempfile::tempdir().unwrap();
+        let p = d.path().join("s.safetensors");
+        let mut w = StreamWriter::create(&p).unwrap();
+        for t in ts {
+            w.push(&t.name, &t.shape, &t.data).unwrap();
+        }
+        w.finish(meta).unwrap();
+        let b = std::fs::read(&p).unwrap();
+        // Nothing else left in the folder (the scratch file is anonymous).
+        assert_eq!(std::fs::read_dir(d.path()).unwrap().count(), 1);
+        b
+    }
+
+    #[test]
+    fn stream_writer_matches_serialize() {
+        let t = |name: &str, shape: Vec<usize>, data: Data| NamedTensor {
+            name: name.into(),
+            shape,
+            data,
+        };
+        // Every dtype, names out of order, an empty tensor, a scalar shape,
+        // headers of several lengths (the padding to 8 bytes).
+        let mut ts = vec![
+            t(
+                "iter01/render",
+                vec![3, 1, 2],
+                Data::U8(vec![0, 1, 2, 3, 4, 255]),
+            ),
+            t("b", vec![1], Data::F64(vec![f64::MAX])),
+            t(
+                "a",
+                vec![2, 2],
+                Data::F32(vec![1.5, -0.0, f32::MIN_POSITIVE, 7.0]),
+            ),
+            t("ids", vec![1], Data::U32(vec![u32::MAX])),
+            t("n", vec![2], Data::I64(vec![i64::MIN, 7])),
+            t("empty", vec![0, 3], Data::F32(vec![])),
+            t("scalar", vec![], Data::F64(vec![2.5])),
+        ];
+        for k in 0..9 {
+            ts.push(t(&"x".repeat(k + 1), vec![k], Data::F32(vec![k as f32; k])));
+            let mut meta = HashMap::new();
+            meta.insert("focalpose".to_string(), "{\"order\":[]}".repeat(k));
+            for m in [None, Some(meta)] {
+                let want = serialize(&ts, m.clone()).unwrap();
+                assert_eq!(stream_bytes(&ts, m), want, "{k}");
+            }
+        }
+        assert_eq!(stream_bytes(&[], None), serialize(&[], None).unwrap());
+    }
+
+    #[test]
+    fn stream_writer_replaces_a_name_in_place_and_checks_shapes() {
+        let d = tempfile::tempdir().unwrap();
+        let p = d.path().join("s.safetensors");
+        let mut w = StreamWriter::create(&p).unwrap();
+        w.push("a", &[1], &Data::F32(vec![1.0])).unwrap();
+        w.push("b", &[1], &Data::F32(vec![2.0])).unwrap();
+        w.push("a", &[2], &Data::F64(vec![3.0, 4.0])).unwrap();
+        assert_eq!(w.names().collect::<Vec<_>>(), ["a", "b"]);
+        let e = w.push("c", &[3], &Data::U8(vec![1])).unwrap_err();
+        assert!(e.to_string().contains("does not hold 1 elements"), "{e}");
+        w.finish(None).unwrap();
+        let p2 = parse(&std::fs::read(&p).unwrap(), "s", &Limits::default()).unwrap();
+        assert_eq!(p2.tensors.len(), 2);
+        assert_eq!(p2.tensors[0].data, Data::F64(vec![3.0, 4.0]));
+        // An unfinished writer leaves nothing.
+        let q = d.path().join("q.safetensors");
+        let mut w = StreamWriter::create(&q).unwrap();
+        w.push("a", &[1], &Data::F32(vec![1.0])).unwrap();
+        drop(w);
+        assert!(!q.exists());
+        assert_eq!(std::fs::read_dir(d.path()).unwrap().count(), 1);
     }
 }

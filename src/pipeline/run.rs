@@ -8,7 +8,7 @@ use serde_json::Value;
 use crate::base::config::{Config, FocalPropagation};
 use crate::base::geometry::{project_points_robust, Vec3};
 use crate::dump::names::{iter_name, DumpLevel, IterTensor, Name};
-use crate::dump::{Dump, IntoDumpData};
+use crate::dump::{Dump, DumpWriter, IntoDumpData};
 use crate::stages::crop::{crop_for_iteration, roi_align, CropBox};
 use crate::stages::init::initial_theta;
 use crate::stages::render::{RenderParams, Renderer};
@@ -89,14 +89,18 @@ pub fn cpu_features() -> String {
     s
 }
 
-/// Where an iteration's tensors go: the run's dump, or nowhere when the
-/// caller keeps no dump ([`Pipeline::keep_dump`] false: the loop then holds
-/// no per-iteration tensors at all).
-struct Sink<'a>(Option<&'a mut Dump>);
+/// Where tensors go: the run's in-memory dump, a [`DumpWriter`] streaming
+/// them to disk, both (`init/*`, `final/*` of a streamed run: the result
+/// keeps them too), or nowhere ([`Pipeline::keep_dump`] false and no
+/// writer: the loop then holds no per-iteration tensors at all).
+struct Sink<'a> {
+    mem: Option<&'a mut Dump>,
+    stream: Option<&'a mut DumpWriter>,
+}
 
 impl Sink<'_> {
     fn on(&self) -> bool {
-        self.0.is_some()
+        self.mem.is_some() || self.stream.is_some()
     }
 
     fn push<E: IntoDumpData>(
@@ -105,8 +109,15 @@ impl Sink<'_> {
         shape: &[usize],
         data: impl FnOnce() -> Vec<E>,
     ) {
-        if let Some(d) = self.0.as_deref_mut() {
-            d.push(name, shape, data());
+        match (self.mem.as_deref_mut(), self.stream.as_deref_mut()) {
+            (None, None) => {}
+            (Some(d), None) => d.push(name, shape, data()),
+            (None, Some(w)) => w.push(name, shape, data()),
+            (Some(d), Some(w)) => {
+                let v = data();
+                d.push(name, shape, v.clone());
+                w.push(name, shape, v);
+            }
         }
     }
 
@@ -140,6 +151,9 @@ pub enum Step {
     Predict,
     /// Focal and pose update (4.5).
     Update,
+    /// Writing the iteration's tensors to a streamed dump
+    /// ([`Pipeline::run_partial_streaming`]; e.g. a full disk).
+    Dump,
 }
 
 impl Step {
@@ -150,6 +164,7 @@ impl Step {
             Step::Render => "render",
             Step::Predict => "predict",
             Step::Update => "update",
+            Step::Dump => "dump",
         }
     }
 }
@@ -307,6 +322,32 @@ impl<T: Real + IntoDumpData> Pipeline<T> {
         obs: &Observation<T>,
         predictor: &mut dyn Predictor<T>,
     ) -> std::result::Result<RunResult<T>, Box<RunFailure>> {
+        self.run_partial_inner(obs, predictor, None)
+    }
+
+    /// [`Pipeline::run_partial`] with the dump streamed to `out` as the run
+    /// goes, whatever [`Pipeline::keep_dump`] says: memory does not grow
+    /// with the iteration count. The result's (or the failure's) dump then
+    /// holds the metadata, `init/*` and `final/*` only; finish `out` with
+    /// its metadata (`out.finish(&result.dump.meta)`, also after a
+    /// failure: the partial dump, marked incomplete) to get the bytes
+    /// [`Pipeline::run_partial`]'s dump would write. A failed write to `out`
+    /// stops the run at that iteration with [`Step::Dump`].
+    pub fn run_partial_streaming(
+        &self,
+        obs: &Observation<T>,
+        predictor: &mut dyn Predictor<T>,
+        out: &mut DumpWriter,
+    ) -> std::result::Result<RunResult<T>, Box<RunFailure>> {
+        self.run_partial_inner(obs, predictor, Some(out))
+    }
+
+    fn run_partial_inner(
+        &self,
+        obs: &Observation<T>,
+        predictor: &mut dyn Predictor<T>,
+        stream: Option<&mut DumpWriter>,
+    ) -> std::result::Result<RunResult<T>, Box<RunFailure>> {
         let before_loop = |error: Error| {
             let mut dump = Dump::new();
             self.meta(&mut dump);
@@ -336,7 +377,7 @@ impl<T: Real + IntoDumpData> Pipeline<T> {
         let cfg = &self.geometry.config;
         let (pose0, k0) = initial_theta(cfg, &obs.bbox, &obs.k, (h, w), &self.init_points)
             .map_err(before_loop)?;
-        self.run_from_partial(obs, pose0, k0, predictor)
+        self.run_from_inner(obs, pose0, k0, predictor, stream)
     }
 
     /// Total iterations (coarse + refiner) of the configuration.
@@ -365,12 +406,29 @@ impl<T: Real + IntoDumpData> Pipeline<T> {
         k0: Intrinsics<T>,
         predictor: &mut dyn Predictor<T>,
     ) -> std::result::Result<RunResult<T>, Box<RunFailure>> {
+        self.run_from_inner(obs, pose0, k0, predictor, None)
+    }
+
+    fn run_from_inner(
+        &self,
+        obs: &Observation<T>,
+        pose0: Pose<T>,
+        k0: Intrinsics<T>,
+        predictor: &mut dyn Predictor<T>,
+        mut stream: Option<&mut DumpWriter>,
+    ) -> std::result::Result<RunResult<T>, Box<RunFailure>> {
         let cfg = &self.geometry.config;
         let total = self.iterations();
         let mut d = Dump::new();
         self.meta(&mut d);
+        // Per-iteration tensors: to the writer when there is one, else to
+        // the in-memory dump when it is kept.
+        let keep = self.keep_dump && stream.is_none();
         {
-            let mut sink = Sink(if self.keep_dump { Some(&mut d) } else { None });
+            let mut sink = Sink {
+                mem: if keep { Some(&mut d) } else { None },
+                stream: stream.as_deref_mut(),
+            };
             // The points this run used (docs/spec.md 2), so that a port with
             // another loader can be compared from the start.
             for (name, pts) in [
@@ -383,7 +441,10 @@ impl<T: Real + IntoDumpData> Pipeline<T> {
             }
         }
         {
-            let mut sink = Sink(Some(&mut d));
+            let mut sink = Sink {
+                mem: Some(&mut d),
+                stream: stream.as_deref_mut(),
+            };
             sink.pose(Name::InitTco, &pose0);
             sink.k(Name::InitK, &k0);
         }
@@ -402,8 +463,17 @@ impl<T: Real + IntoDumpData> Pipeline<T> {
                 (FocalPropagation::CoarseOnly, StageKind::Refiner, Some(kc)) => kc,
                 _ => k,
             };
-            let sink = Sink(if self.keep_dump { Some(&mut d) } else { None });
-            let rec = match self.iteration(obs, it + 1, stage, pose, k_in, predictor, sink) {
+            let sink = Sink {
+                mem: if keep { Some(&mut d) } else { None },
+                stream: stream.as_deref_mut(),
+            };
+            let done = self.iteration(obs, it + 1, stage, pose, k_in, predictor, sink);
+            // A tensor that could not be written stops the run here.
+            let done = match stream.as_deref_mut().and_then(DumpWriter::take_error) {
+                Some(e) => Err((Step::Dump, e)),
+                None => done,
+            };
+            let rec = match done {
                 Ok(rec) => rec,
                 Err((step, error)) => {
                     d.meta.insert(
@@ -435,7 +505,10 @@ impl<T: Real + IntoDumpData> Pipeline<T> {
             records.push(rec);
         }
         {
-            let mut sink = Sink(Some(&mut d));
+            let mut sink = Sink {
+                mem: Some(&mut d),
+                stream: stream.as_deref_mut(),
+            };
             sink.pose(Name::FinalTco, &pose);
             sink.k(Name::FinalK, &k);
         }

@@ -156,3 +156,77 @@ fn mesh_at_max_triangles() {
     assert!(kb < BUDGET_KB, "{kb} KiB");
     let _ = std::fs::remove_dir_all(&d);
 }
+
+/// `run --dump` at the images level, oracle predictor, `iterations`
+/// refiner iterations: exit status, peak RSS in KiB and the dump's size.
+#[cfg(target_os = "linux")]
+fn run_dump_rss(d: &Path, iterations: usize) -> (i32, i64, u64) {
+    let img = root().join("golden/torch_reference/inputs/demo_observation.png");
+    let chair = root().join("golden/meshes/toy_chair/chair.obj");
+    let out = d.join(format!("run_{iterations}.safetensors"));
+    let it = iterations.to_string();
+    let (code, kb) = peak_rss_kb(&[
+        "run",
+        "--image",
+        s(&img),
+        "--mesh",
+        s(&chair),
+        "--box",
+        "188,118,482,533",
+        "--K",
+        "720,720,320,320",
+        "--profile",
+        "release",
+        "--mesh-points",
+        "mesh-vertices",
+        "--iterations",
+        &it,
+        "--oracle-pose",
+        "1,0,0,0,-1,0,0,0,-1,0.05,0,2.2",
+        "--oracle-K",
+        "700,700,320,320",
+        "--dump",
+        s(&out),
+    ]);
+    let bytes = std::fs::metadata(&out).map(|m| m.len()).unwrap_or(0);
+    let _ = std::fs::remove_file(&out);
+    (code, kb, bytes)
+}
+
+/// `run --dump` streams the dump (issue 13): peak memory does not grow with
+/// the iteration count. Before, the loop kept every iteration's tensors
+/// (about 3 MB each at the images level): 70 MB at 15 iterations, 705 MB
+/// at 200 (docs/limits.md).
+#[cfg(target_os = "linux")]
+#[test]
+fn run_dump_memory_does_not_grow_with_iterations() {
+    let d = tmp("rundump");
+    std::fs::create_dir_all(&d).unwrap();
+    let (c15, kb15, b15) = run_dump_rss(&d, 15);
+    let (c200, kb200, b200) = run_dump_rss(&d, 200);
+    assert_eq!((c15, c200), (0, 0));
+    eprintln!("peak RSS run --dump: 15 iterations {kb15} KiB, 200 iterations {kb200} KiB");
+    // The dumps are real: 201 iterations hold ~12x the tensors of 16.
+    assert!(b200 > 10 * b15 && b15 > 10_000_000, "{b15} {b200}");
+    // 185 more iterations add ~550 MB of tensors; the peak may grow by
+    // the metadata only.
+    assert!(kb200 < kb15 + 32 * 1024, "{kb15} KiB -> {kb200} KiB");
+    assert!(kb200 < BUDGET_KB);
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+/// `max_iterations`: `run --dump` at the limit (1 coarse + 999 refiner
+/// iterations, a 1.17 GB dump). Slow: `cargo test --release -- --ignored`.
+#[cfg(target_os = "linux")]
+#[test]
+#[ignore]
+fn run_dump_at_max_iterations() {
+    let d = tmp("rundump_max");
+    std::fs::create_dir_all(&d).unwrap();
+    let (code, kb, bytes) = run_dump_rss(&d, 999);
+    assert_eq!(code, 0);
+    eprintln!("peak RSS run --dump at 1000 iterations: {kb} KiB ({bytes} bytes of dump)");
+    assert!(bytes > 1_000_000_000, "{bytes}");
+    assert!(kb < 256 * 1024, "{kb} KiB");
+    let _ = std::fs::remove_dir_all(&d);
+}

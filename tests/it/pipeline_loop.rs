@@ -229,3 +229,100 @@ fn dump_records_profile_config_and_version() {
     assert_eq!(names.last(), Some(&"final/K"));
     assert_eq!(names.iter().filter(|n| n.ends_with("/TCO_out")).count(), 16);
 }
+
+/// `run --dump` streams the dump to disk ([`DumpWriter`]): the file holds
+/// the bytes of the in-memory dump, at the full level (network taps and
+/// features) and for a run that fails (the partial dump, marked
+/// incomplete), whatever the thread count; the result keeps only the
+/// metadata, `init/*` and `final/*`.
+#[test]
+fn streamed_dump_has_the_bytes_of_the_in_memory_dump() {
+    use focalpose::dump::DumpWriter;
+    use focalpose::pipeline::{NetworkPredictor, Predictor, Step};
+    use focalpose::resnet::{FocalPoseNet, ResNetConfig};
+    use focalpose::synth::demo::{
+        demo_weights, observation, NETWORK_REFINER_ITERATIONS, WEIGHT_SEED_COARSE,
+        WEIGHT_SEED_REFINER,
+    };
+    use std::sync::Arc;
+    let c = case();
+    let net_cfg = ResNetConfig::resnet50();
+    let net = |seed| {
+        Arc::new(
+            FocalPoseNet::<f32>::from_state_dict(&net_cfg, &demo_weights(&net_cfg, seed).unwrap())
+                .unwrap(),
+        )
+    };
+    let mut pred = NetworkPredictor {
+        coarse: net(WEIGHT_SEED_COARSE),
+        refiner: net(WEIGHT_SEED_REFINER),
+    };
+    let mut cfg = c.config.clone();
+    cfg.n_refiner = NETWORK_REFINER_ITERATIONS;
+    let mut pipe = Pipeline::<f32>::new(cfg, c.renderer.clone(), (640, 640)).unwrap();
+    pipe.dump_level = DumpLevel::Full;
+    let obs = observation::<f32>(&c);
+    let dir = std::env::temp_dir().join(format!("focalpose_stream_{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let mem = pipe.run(&obs, &mut pred).unwrap();
+    // The full level: network input, features and layer taps included.
+    for name in ["iter01/net_input", "iter01/features", "iter02/render"] {
+        assert!(mem.dump.get(name).is_some(), "{name}");
+    }
+    assert!(mem.dump.tensors().iter().any(|t| t.name.contains("layer")));
+    let want = mem.dump.to_bytes().unwrap();
+    for threads in [1, 3] {
+        let p = dir.join(format!("t{threads}.safetensors"));
+        let mut w = DumpWriter::create(&p).unwrap();
+        let r = in_pool(threads, || {
+            pipe.run_partial_streaming(&obs, &mut pred, &mut w)
+        })
+        .unwrap();
+        // Only what the result reports is kept in memory.
+        let names: Vec<&str> = r.dump.tensors().iter().map(|t| t.name.as_str()).collect();
+        assert_eq!(names, ["init/TCO", "init/K", "final/TCO", "final/K"]);
+        assert_eq!(r.pose.t, mem.pose.t);
+        w.finish(&r.dump.meta).unwrap();
+        assert!(std::fs::read(&p).unwrap() == want, "{threads} threads");
+    }
+    // A run that fails at iteration 2's update: the partial dump.
+    let bad_cfg = {
+        let mut cfg = c.config.clone();
+        cfg.n_refiner = 3;
+        cfg
+    };
+    let mut bad_pipe = Pipeline::<f32>::new(bad_cfg, c.renderer.clone(), (640, 640)).unwrap();
+    bad_pipe.dump_level = DumpLevel::Images;
+    let mut src = mem.dump.clone();
+    let mut out: Vec<f32> = src
+        .get_f64("iter02/outputs")
+        .unwrap()
+        .into_iter()
+        .map(|x| x as f32)
+        .collect();
+    out[8] = -50.0; // vz: the object behind the camera
+    src.push("iter02/outputs", &[10], out);
+    let mut replay = ReplayPredictor { dump: src.clone() };
+    let failure = bad_pipe
+        .run_partial(&obs, &mut replay as &mut dyn Predictor<f32>)
+        .unwrap_err();
+    assert_eq!(failure.step, Some(Step::Update));
+    let want = failure.dump.to_bytes().unwrap();
+    let p = dir.join("partial.safetensors");
+    let mut w = DumpWriter::create(&p).unwrap();
+    let mut replay = ReplayPredictor { dump: src };
+    let f2 = bad_pipe
+        .run_partial_streaming(&obs, &mut replay, &mut w)
+        .unwrap_err();
+    assert_eq!((f2.iteration, f2.step), (2, Some(Step::Update)));
+    assert_eq!(
+        f2.dump.meta.get("incomplete"),
+        failure.dump.meta.get("incomplete")
+    );
+    w.finish(&f2.dump.meta).unwrap();
+    assert!(std::fs::read(&p).unwrap() == want);
+    let d = Dump::read(&p).unwrap();
+    assert!(d.get("iter02/render").is_some() && d.get("iter02/TCO_out").is_some());
+    let _ = std::fs::remove_dir_all(&dir);
+}
