@@ -69,7 +69,9 @@ pub struct Limits {
     pub max_iterations: u64,
     /// Largest number of samples of one dataset (Pix3D entries, cars
     /// lines, `eval --demo N`), checked before the samples are built.
-    /// Default 1,000,000.
+    /// Default 100,000 (10x Pix3D's 10,069 entries): a `pix3d.json` of
+    /// 100,000 entries peaks at 0.4 GB, one of 1,000,000 at 3.9 GB
+    /// (docs/limits.md).
     pub max_dataset_samples: u64,
     /// Largest number of scenes of one `synth` run (`--n`) and of
     /// `eval --demo N`, checked before any scene is drawn. Default 100,000.
@@ -100,7 +102,7 @@ impl Default for Limits {
             max_pickle_values: 1 << 22,
             max_render_side: 65536,
             max_iterations: 1000,
-            max_dataset_samples: 1_000_000,
+            max_dataset_samples: 100_000,
             max_synth_scenes: 100_000,
             max_net_pixels: 1 << 22,
             max_render_pixels: 1 << 24,
