@@ -765,3 +765,398 @@ fn d11_messages_name_the_file_and_the_fix() {
     assert!(!out.exists());
     let _ = std::fs::remove_dir_all(&d);
 }
+
+/// [`fp`] with a deadline: a reader that opened a FIFO would block in
+/// `open(2)` forever, so a run still alive after 60 s is killed and fails
+/// the test instead of hanging it.
+fn fp_deadline(args: &[&str]) -> Output {
+    let mut child = Command::new(EXE)
+        .args(args)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let t0 = std::time::Instant::now();
+    while child.try_wait().unwrap().is_none() {
+        if t0.elapsed().as_secs() > 60 {
+            let _ = child.kill();
+            let o = child.wait_with_output().unwrap();
+            panic!(
+                "{args:?} still running after 60 s (blocked on a FIFO?): {}",
+                err(&o)
+            );
+        }
+        std::thread::sleep(std::time::Duration::from_millis(10));
+    }
+    child.wait_with_output().unwrap()
+}
+
+/// The hostile places of the matrix below: `/dev/zero` (an endless
+/// device), a FIFO nobody writes (an open for reading blocks), a symlink to
+/// `/dev/zero` (the type is that of the target) and a directory.
+#[cfg(unix)]
+fn hostile_inputs(d: &Path) -> Vec<(PathBuf, &'static str)> {
+    let fifo = d.join("in_fifo");
+    assert!(Command::new("mkfifo")
+        .arg(&fifo)
+        .status()
+        .unwrap()
+        .success());
+    let zlink = d.join("in_zero_link");
+    std::os::unix::fs::symlink("/dev/zero", &zlink).unwrap();
+    let dir = d.join("in_dir");
+    std::fs::create_dir_all(&dir).unwrap();
+    vec![
+        (PathBuf::from("/dev/zero"), "character device"),
+        (fifo, "a FIFO"),
+        (zlink, "character device"),
+        (dir, "a directory"),
+    ]
+}
+
+// 4 (matrix). Every file input of every subcommand, given as a device, a
+// FIFO, a symlink to a device or a directory: exit 2 at once, naming the
+// path and what it is; nothing written.
+#[cfg(unix)]
+#[test]
+fn matrix_every_file_input_refuses_devices_fifos_and_folders() {
+    let d = scratch("mx_in");
+    let img = root().join("golden/torch_reference/inputs/demo_observation.png");
+    let chair = root().join("golden/meshes/toy_chair/chair.obj");
+    let w = root().join("golden/resnet/r50_div16.pth.tar");
+    let fwd_in = root().join("golden/robust/forward_input.safetensors");
+    let dump = root().join("golden/demo/network_dump.safetensors");
+    let out = d.join("out");
+    let o = s(&out);
+    let (img, chair, w, fwd_in, dump) = (s(&img), s(&chair), s(&w), s(&fwd_in), s(&dump));
+    let oracle = [
+        "--oracle-pose",
+        "1,0,0,0,-1,0,0,0,-1,0,0,2",
+        "--oracle-K",
+        "720,720,320,320",
+    ];
+    for (bad, kind) in hostile_inputs(&d) {
+        let b = s(&bad);
+        fn run<'a>(image: &'a str, mesh: &'a str) -> Vec<&'a str> {
+            vec![
+                "run",
+                "--image",
+                image,
+                "--mesh",
+                mesh,
+                "--box",
+                "188,118,482,533",
+                "--K",
+                "720,720,320,320",
+                "--iterations",
+                "1",
+            ]
+        }
+        let mut cases: Vec<Vec<&str>> = Vec::new();
+        cases.push([run(b, chair), oracle.to_vec()].concat());
+        cases.push([run(img, b), oracle.to_vec()].concat());
+        cases.push([run(img, chair), oracle.to_vec(), vec!["--points", b]].concat());
+        cases.push([run(img, chair), vec!["--replay", b]].concat());
+        for (c, r) in [(b, w), (w, b)] {
+            cases.push(
+                [
+                    run(img, chair),
+                    vec!["--coarse", c, "--refiner", r, "--width-divisor", "16"],
+                ]
+                .concat(),
+            );
+        }
+        cases.push(vec!["forward", "--weights", b, "--input", fwd_in, "-o", o]);
+        cases.push(vec![
+            "forward",
+            "--weights",
+            w,
+            "--width-divisor",
+            "16",
+            "--input",
+            b,
+            "-o",
+            o,
+        ]);
+        cases.push(vec![
+            "render",
+            "--mesh",
+            b,
+            "--K",
+            "100,100,32,24",
+            "--pose",
+            "1,0,0,0,-1,0,0,0,-1,0,0,2",
+            "--size",
+            "48x64",
+            "-o",
+            o,
+        ]);
+        cases.push(vec!["compare", b, dump]);
+        cases.push(vec!["compare", dump, b]);
+        let spec = format!("{b}:chair");
+        let spec = Box::leak(spec.into_boxed_str());
+        cases.push(vec!["synth", "--n", "1", "--mesh", spec, "--out", o]);
+        cases.push(vec!["eval", "--quiet", "--predictions", b, "--out", o]);
+        cases.push(vec![
+            "eval",
+            "--quiet",
+            "--cars",
+            b,
+            "--cars-root",
+            s(&d),
+            "--out",
+            o,
+        ]);
+        cases.push(vec![
+            "eval",
+            "--quiet",
+            "--demo",
+            "1",
+            "--predictor",
+            "network",
+            "--coarse",
+            b,
+            "--refiner",
+            w,
+            "--width-divisor",
+            "16",
+            "--out",
+            o,
+        ]);
+        for a in &cases {
+            let r = fp_deadline(a);
+            expect(&r, 2, &[b, kind]);
+        }
+        assert!(!out.exists(), "{b}: {:?}", files(&d));
+    }
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+// 4 (matrix). A mesh whose MTL file or texture is a FIFO or a symlink to
+// /dev/zero: refused by name (render and synth); with --texture-fallback a
+// render warns and uses Kd for the texture, never reads it.
+#[cfg(unix)]
+#[test]
+fn matrix_mtl_and_texture_devices_and_fifos_are_not_read() {
+    let d = scratch("mx_tex");
+    let src = root().join("golden/meshes/toy_chair");
+    for (kind, what) in [
+        ("fifo", "chair_wood.png"),
+        ("zero", "chair_wood.png"),
+        ("fifo", "chair.mtl"),
+        ("zero", "chair.mtl"),
+    ] {
+        let m = d.join(format!("{kind}_{what}"));
+        std::fs::create_dir_all(&m).unwrap();
+        for f in ["chair.obj", "chair.mtl", "chair_wood.png"] {
+            std::fs::copy(src.join(f), m.join(f)).unwrap();
+        }
+        let target = m.join(what);
+        std::fs::remove_file(&target).unwrap();
+        let named = if kind == "fifo" {
+            assert!(Command::new("mkfifo")
+                .arg(&target)
+                .status()
+                .unwrap()
+                .success());
+            "a FIFO"
+        } else {
+            std::os::unix::fs::symlink("/dev/zero", &target).unwrap();
+            "character device"
+        };
+        let obj = m.join("chair.obj");
+        let r = d.join("r.png");
+        let render = |extra: Option<&str>| {
+            let mut a = render_args(s(&r));
+            let i = a.iter().position(|x| x.ends_with("chair.obj")).unwrap();
+            a[i] = s(&obj);
+            a.extend(extra);
+            fp_deadline(&a)
+        };
+        expect(&render(None), 2, &[what, named]);
+        assert!(!r.exists());
+        let spec = format!("{}:chair", obj.display());
+        let out = d.join("ds");
+        expect(
+            &fp_deadline(&["synth", "--n", "1", "--mesh", &spec, "--out", s(&out)]),
+            2,
+            &[what, named],
+        );
+        assert!(!out.exists());
+        let fb = render(Some("--texture-fallback"));
+        if what == "chair.mtl" {
+            // The fallback covers a missing texture, not an MTL that
+            // cannot be read.
+            expect(&fb, 2, &[what, named]);
+            assert!(!r.exists());
+        } else {
+            expect(&fb, 0, &["texture unusable", named]);
+            assert!(r.exists());
+            std::fs::remove_file(&r).unwrap();
+        }
+    }
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+// 2 (matrix). Every output file of every subcommand, given as a device
+// (/dev/null, /dev/full), a FIFO, a planted symlink or a directory: refused
+// with and without --force, the device still a device, the symlink's target
+// untouched, no temporary file left.
+#[cfg(unix)]
+#[test]
+fn matrix_every_file_output_refuses_devices_fifos_and_symlink_plants() {
+    use std::os::unix::fs::FileTypeExt;
+    let d = scratch("mx_out");
+    let img = root().join("golden/torch_reference/inputs/demo_observation.png");
+    let chair = root().join("golden/meshes/toy_chair/chair.obj");
+    let w = root().join("golden/resnet/r50_div16.pth.tar");
+    let fwd_in = root().join("golden/robust/forward_input.safetensors");
+    let (img, chair, w, fwd_in) = (s(&img), s(&chair), s(&w), s(&fwd_in));
+    let victim = d.join("victim");
+    std::fs::write(&victim, b"keep").unwrap();
+    let ok_png = d.join("ok.png");
+    let mut places: Vec<(PathBuf, &str)> = vec![
+        (PathBuf::from("/dev/null"), "character device"),
+        (PathBuf::from("/dev/full"), "character device"),
+    ];
+    for ext in ["png", "npy", "safetensors"] {
+        let fifo = d.join(format!("fifo.{ext}"));
+        assert!(Command::new("mkfifo")
+            .arg(&fifo)
+            .status()
+            .unwrap()
+            .success());
+        places.push((fifo, "a FIFO"));
+        let link = d.join(format!("plant.{ext}"));
+        std::os::unix::fs::symlink(&victim, &link).unwrap();
+        places.push((link, "symbolic link"));
+        let dir = d.join(format!("dir.{ext}"));
+        std::fs::create_dir_all(&dir).unwrap();
+        places.push((dir, "a directory"));
+    }
+    let before = files(&d);
+    for (bad, kind) in &places {
+        let b = s(bad);
+        let ext = bad.extension().and_then(|e| e.to_str()).unwrap_or("");
+        let mut cases: Vec<Vec<&str>> = Vec::new();
+        let run = [
+            "run",
+            "--image",
+            img,
+            "--mesh",
+            chair,
+            "--box",
+            "188,118,482,533",
+            "--K",
+            "720,720,320,320",
+            "--iterations",
+            "1",
+            "--oracle-pose",
+            "1,0,0,0,-1,0,0,0,-1,0,0,2",
+            "--oracle-K",
+            "720,720,320,320",
+        ];
+        cases.push([&run[..], &["--dump", b]].concat());
+        cases.push([&run[..], &["--overlay", b]].concat());
+        cases.push(render_args(b));
+        cases.push([render_args(s(&ok_png)), vec!["--mask", b]].concat());
+        if ext != "png" {
+            cases.push([render_args(s(&ok_png)), vec!["--depth", b]].concat());
+        }
+        if ext == "safetensors" {
+            cases.push([render_args(s(&ok_png)), vec!["--ids", b]].concat());
+        }
+        cases.push(vec![
+            "forward",
+            "--weights",
+            w,
+            "--width-divisor",
+            "16",
+            "--input",
+            fwd_in,
+            "-o",
+            b,
+        ]);
+        cases.push(vec!["demo", "--write-golden", b]);
+        for a in &cases {
+            for force in [false, true] {
+                let mut a = a.clone();
+                if force {
+                    a.push("--force");
+                }
+                let r = fp_deadline(&a);
+                // A device as --depth without a known extension is refused
+                // for its extension first; the rest name what the path is.
+                if b.starts_with("/dev/") && a.contains(&"--depth") {
+                    expect(&r, 2, &["--depth"]);
+                } else {
+                    expect(&r, 2, &[b, kind]);
+                }
+                assert!(!ok_png.exists(), "{a:?}");
+            }
+        }
+    }
+    for dev in ["/dev/null", "/dev/full"] {
+        assert!(std::fs::metadata(dev).unwrap().file_type().is_char_device());
+    }
+    assert_eq!(std::fs::read(&victim).unwrap(), b"keep");
+    assert_eq!(files(&d), before, "temporary or partial files left");
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+// 2/7 (matrix). Output folders (synth/demo/eval --out, compare --report)
+// that are a device, a FIFO, a planted symlink to a folder or a symlink to
+// a file: refused with and without --force, the linked folder untouched.
+#[cfg(unix)]
+#[test]
+fn matrix_output_folders_refuse_devices_fifos_and_symlink_plants() {
+    let d = scratch("mx_dir");
+    let target = d.join("target_dir");
+    std::fs::create_dir_all(&target).unwrap();
+    std::fs::write(target.join("precious"), b"keep").unwrap();
+    let dplant = d.join("dir_plant");
+    std::os::unix::fs::symlink(&target, &dplant).unwrap();
+    let fplant = d.join("file_plant");
+    std::os::unix::fs::symlink(target.join("precious"), &fplant).unwrap();
+    let fifo = d.join("fifo");
+    assert!(Command::new("mkfifo")
+        .arg(&fifo)
+        .status()
+        .unwrap()
+        .success());
+    let dump = root().join("golden/demo/network_dump.safetensors");
+    let before = files(&d);
+    for bad in [
+        Path::new("/dev/null"),
+        fifo.as_path(),
+        dplant.as_path(),
+        fplant.as_path(),
+    ] {
+        let b = s(bad);
+        for force in [false, true] {
+            for mut a in [
+                vec!["synth", "--n", "1", "--out", b],
+                vec!["demo", "--out", b],
+                vec![
+                    "eval",
+                    "--quiet",
+                    "--demo",
+                    "1",
+                    "--iterations",
+                    "1",
+                    "--out",
+                    b,
+                ],
+                vec!["compare", s(&dump), s(&dump), "--report", b],
+            ] {
+                if force {
+                    a.push("--force");
+                }
+                expect(&fp_deadline(&a), 2, &[b, "not a folder"]);
+            }
+        }
+    }
+    assert_eq!(std::fs::read(target.join("precious")).unwrap(), b"keep");
+    assert_eq!(files(&d), before);
+    let _ = std::fs::remove_dir_all(&d);
+}
