@@ -11,8 +11,29 @@ use crate::support::{root, EXE};
 const BUDGET_KB: i64 = 2 * 1024 * 1024;
 
 /// Run the CLI with `args`; its exit status and peak RSS in KiB.
+///
+/// Through `/usr/bin/time -f %M` where it exists: `exec` folds the
+/// spawning process's own peak (this test binary's, raised by whatever
+/// other test runs at the same time) into the child's `ru_maxrss`, whereas
+/// `time`'s child is forked from the small `time` process. Without it, the
+/// child's `wait4` figure (an upper bound).
 #[cfg(target_os = "linux")]
 fn peak_rss_kb(args: &[&str]) -> (i32, i64) {
+    if Path::new("/usr/bin/time").exists() {
+        let o = Command::new("/usr/bin/time")
+            .args(["-f", "%M", EXE])
+            .args(args)
+            .stdout(std::process::Stdio::null())
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        let kb = err
+            .lines()
+            .last()
+            .and_then(|l| l.trim().parse::<i64>().ok())
+            .unwrap_or_else(|| panic!("no %M from /usr/bin/time: {err}"));
+        return (o.status.code().unwrap_or(-1), kb);
+    }
     let child = Command::new(EXE)
         .args(args)
         .stdout(std::process::Stdio::null())
