@@ -507,7 +507,7 @@ impl<T: Real + IntoDumpData> Pipeline<T> {
         {
             let mut sink = Sink {
                 mem: Some(&mut d),
-                stream: stream.as_deref_mut(),
+                stream,
             };
             sink.pose(Name::FinalTco, &pose);
             sink.k(Name::FinalK, &k);

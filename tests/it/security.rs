@@ -852,11 +852,12 @@ fn matrix_every_file_input_refuses_devices_fifos_and_folders() {
                 "1",
             ]
         }
-        let mut cases: Vec<Vec<&str>> = Vec::new();
-        cases.push([run(b, chair), oracle.to_vec()].concat());
-        cases.push([run(img, b), oracle.to_vec()].concat());
-        cases.push([run(img, chair), oracle.to_vec(), vec!["--points", b]].concat());
-        cases.push([run(img, chair), vec!["--replay", b]].concat());
+        let mut cases: Vec<Vec<&str>> = vec![
+            [run(b, chair), oracle.to_vec()].concat(),
+            [run(img, b), oracle.to_vec()].concat(),
+            [run(img, chair), oracle.to_vec(), vec!["--points", b]].concat(),
+            [run(img, chair), vec!["--replay", b]].concat(),
+        ];
         for (c, r) in [(b, w), (w, b)] {
             cases.push(
                 [
