@@ -5,13 +5,13 @@ use std::sync::Arc;
 
 use super::args::parse_numbers;
 use crate::base::config::{Config, DatasetKind, Profile};
-use crate::dump::{Dump, IntoDumpData};
+use crate::dump::{Dump, DumpWriter, IntoDumpData};
 use crate::eval::predictor::PredictorChoice;
 use crate::io::mesh::{LoadOptions, Mesh};
 use crate::io::picture::Picture;
 use crate::pipeline::frames::{oracle_target, result_json, to_processed_frame, Processed};
 use crate::pipeline::inputs::{RecordedRun, RunInputs};
-use crate::pipeline::{DumpLevel, Observation, Pipeline, Predictor};
+use crate::pipeline::{DumpLevel, Observation, Pipeline, Predictor, Step};
 use crate::stages::network::ResNetConfig;
 use crate::stages::render::Renderer;
 use crate::synth::overlay::prediction_panel;
@@ -465,7 +465,9 @@ fn run_typed<T: Real + IntoDumpData>(args: &RunArgs, prep: Prepared<'_>) -> Resu
         points,
     )?;
     pipe.dump_level = args.dump_level.into();
-    pipe.keep_dump = args.dump.is_some();
+    // --dump streams the tensors to the file's scratch file as the run
+    // goes (DumpWriter); nothing per iteration is kept in memory.
+    pipe.keep_dump = false;
     let obs = Observation {
         image: picture.to_tensor::<T>(),
         bbox: bbox.cast(),
@@ -507,14 +509,23 @@ fn run_typed<T: Real + IntoDumpData>(args: &RunArgs, prep: Prepared<'_>) -> Resu
     };
     let mut predictor: Box<dyn Predictor<T>> = choice.make(target, 0)?;
     let annotate = |dump: &mut Dump| inputs.annotate(dump, &map);
-    let mut result = match pipe.run_partial(&obs, predictor.as_mut()) {
+    let mut writer = args.dump.as_deref().map(DumpWriter::create).transpose()?;
+    let outcome = match writer.as_mut() {
+        Some(w) => pipe.run_partial_streaming(&obs, predictor.as_mut(), w),
+        None => pipe.run_partial(&obs, predictor.as_mut()),
+    };
+    let mut result = match outcome {
         Ok(r) => r,
         Err(failure) => {
             let mut e = failure.located_error();
-            if let Some(d) = &args.dump {
+            if failure.step == Some(Step::Dump) {
+                // The dump itself could not be written: nothing to keep.
+                return Err(e);
+            }
+            if let (Some(d), Some(w)) = (&args.dump, writer) {
                 let mut dump = failure.dump;
                 annotate(&mut dump);
-                dump.write(d)?;
+                w.finish(&dump.meta)?;
                 if let Error::Invalid { detail, .. } = &mut e {
                     detail.push_str(&format!(
                         " (the dump of the run up to this failure, marked incomplete, is in {})",
@@ -527,12 +538,10 @@ fn run_typed<T: Real + IntoDumpData>(args: &RunArgs, prep: Prepared<'_>) -> Resu
             return Err(e);
         }
     };
-    if let Some(d) = &args.dump {
-        // Moved out, not cloned: an images-level dump is megabytes per
-        // iteration.
-        let mut dump = std::mem::take(&mut result.dump);
-        annotate(&mut dump);
-        dump.write(d)?;
+    if let Some(w) = writer {
+        // The tensors are on disk already; the metadata completes them.
+        annotate(&mut result.dump);
+        w.finish(&result.dump.meta)?;
     }
     let pred_input = (result.pose.cast::<f64>(), map.k_inv(&result.k.cast()));
     if let Some(o) = &args.overlay {

@@ -267,7 +267,13 @@ fn each_release_ingredient_matters() {
     let ds = dataset();
     let preds = predictions();
     let release = release_meshes(&ds);
-    let tobj = MeshDb::for_samples(&ds.root, &ds.samples, &MeshLocator::Pix3d);
+    let tobj = MeshDb::for_samples(
+        &ds.root,
+        &ds.samples,
+        &MeshLocator::Pix3d,
+        &Default::default(),
+    )
+    .unwrap();
     let mut off_points = 0;
     let mut off_frame = 0;
     let mut flips = 0;
