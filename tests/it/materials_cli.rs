@@ -329,6 +329,9 @@ fn eval_missing_mtl_loads_and_strict_fails() {
         &ds.display().to_string(),
         "--predictor",
         "oracle",
+        // The meshes are under the release's 2000 points.
+        "--mesh-points",
+        "mesh-vertices",
         "--quiet",
         "--out",
         &out.display().to_string(),

@@ -119,6 +119,8 @@ fn eval_oracle_scores_every_image_with_zero_error() {
             "--predictor",
             "oracle",
         ])
+        // The meshes are under the release's 2000 points.
+        .args(["--mesh-points", "mesh-vertices"])
         .args(["--strict-materials", "--quiet", "--out"])
         .arg(&out)
         .current_dir(root())

@@ -974,7 +974,8 @@ fn matrix_mtl_and_texture_devices_and_fifos_are_not_read() {
             a.extend(extra);
             fp_deadline(&a)
         };
-        expect(&render(None), 2, &[what, named]);
+        // Under --strict-materials nothing it names may be unusable.
+        expect(&render(Some("--strict-materials")), 2, &[what, named]);
         assert!(!r.exists());
         let spec = format!("{}:chair", obj.display());
         let out = d.join("ds");
@@ -984,14 +985,15 @@ fn matrix_mtl_and_texture_devices_and_fifos_are_not_read() {
             &[what, named],
         );
         assert!(!out.exists());
-        let fb = render(Some("--texture-fallback"));
+        // The default fallback covers an unusable texture (one warning
+        // naming it; the file is never read), not an MTL that cannot be
+        // read.
+        let fb = render(None);
         if what == "chair.mtl" {
-            // The fallback covers a missing texture, not an MTL that
-            // cannot be read.
             expect(&fb, 2, &[what, named]);
             assert!(!r.exists());
         } else {
-            expect(&fb, 0, &["texture unusable", named]);
+            expect(&fb, 0, &["unusable", what, named]);
             assert!(r.exists());
             std::fs::remove_file(&r).unwrap();
         }
