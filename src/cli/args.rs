@@ -30,6 +30,15 @@ pub fn parse_numbers(flag: &str, s: &str, n: usize) -> Result<Vec<f64>> {
         .collect()
 }
 
+/// Parse a size `HxW` of two positive integers; `flag` names the argument
+/// in the error.
+pub fn parse_hw(flag: &str, s: &str) -> Result<(usize, usize)> {
+    s.split_once('x')
+        .and_then(|(h, w)| Some((h.parse().ok()?, w.parse().ok()?)))
+        .filter(|&(h, w): &(usize, usize)| h > 0 && w > 0)
+        .ok_or_else(|| Error::invalid(flag, format!("'{s}' (expected HxW)")))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -248,11 +248,7 @@ fn run_config(a: &EvalArgs, kind: DsKind) -> Result<Config> {
         (config.net_h, config.net_w) = crate::pipeline::trained::NET_SIZE;
     }
     if let Some(s) = &a.net_size {
-        let (h, w) = s
-            .split_once('x')
-            .and_then(|(h, w)| Some((h.parse().ok()?, w.parse().ok()?)))
-            .filter(|&(h, w): &(usize, usize)| h > 0 && w > 0)
-            .ok_or_else(|| Error::invalid("--net-size", format!("'{s}' (expected HxW)")))?;
+        let (h, w) = super::args::parse_hw("--net-size", s)?;
         config.net_h = h;
         config.net_w = w;
     }

@@ -69,12 +69,7 @@ pub struct SynthArgs {
 /// Pix3D configuration at `--net-size`, with the mesh's own vertices as
 /// points (what `eval --demo` runs).
 fn training_config(a: &SynthArgs) -> Result<crate::base::config::Config> {
-    let (h, w) = a
-        .net_size
-        .split_once('x')
-        .and_then(|(h, w)| Some((h.parse().ok()?, w.parse().ok()?)))
-        .filter(|&(h, w): &(usize, usize)| h > 0 && w > 0)
-        .ok_or_else(|| Error::invalid("--net-size", format!("'{}' (expected HxW)", a.net_size)))?;
+    let (h, w) = super::args::parse_hw("--net-size", &a.net_size)?;
     let l = crate::base::limits::Limits::global();
     crate::base::limits::Limits::check("--net-size pixels", l.max_net_pixels, (h * w) as u64)?;
     Ok(crate::base::config::Config {

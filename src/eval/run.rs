@@ -237,8 +237,15 @@ pub fn run_dataset_as(
     shard: Option<(usize, usize)>,
     progress: bool,
 ) -> Result<EvalResults> {
-    if spec.kind == PredictorKind::Network {
-        let predictor = PredictorChoice::<f32>::from_kind(
+    fn run_in<T: Real + crate::dump::IntoDumpData>(
+        ds: &Dataset,
+        meshes: &MeshDb,
+        config: Config,
+        spec: &PredictorSpec<'_>,
+        shard: Option<(usize, usize)>,
+        progress: bool,
+    ) -> Result<EvalResults> {
+        let predictor = PredictorChoice::<T>::from_kind(
             spec.kind,
             spec.sigma,
             spec.seed,
@@ -251,20 +258,10 @@ pub fn run_dataset_as(
             shard,
             progress,
         };
-        return run_dataset::<f32>(ds, meshes, &opts);
+        run_dataset::<T>(ds, meshes, &opts)
     }
-    let predictor = PredictorChoice::<f64>::from_kind(
-        spec.kind,
-        spec.sigma,
-        spec.seed,
-        spec.weights,
-        &spec.net,
-    )?;
-    let opts = RunOptions {
-        config,
-        predictor,
-        shard,
-        progress,
-    };
-    run_dataset::<f64>(ds, meshes, &opts)
+    if spec.kind == PredictorKind::Network {
+        return run_in::<f32>(ds, meshes, config, spec, shard, progress);
+    }
+    run_in::<f64>(ds, meshes, config, spec, shard, progress)
 }

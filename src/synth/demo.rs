@@ -339,17 +339,9 @@ fn errors_json(e: [f64; 3]) -> Value {
     json!({"rotation_rad": e[0], "translation_rel": e[1], "focal_rel": e[2]})
 }
 
-/// Run the whole demo, writing into `out_dir`. Returns the summary JSON and
-/// whether the network dump matched the golden dump.
-pub fn run_demo(out_dir: &Path) -> Result<(Value, bool)> {
-    std::fs::create_dir_all(out_dir).map_err(|e| Error::io(out_dir, e))?;
-    let case = demo_case()?;
-    let oracle = oracle_run::<f64>(&case, DumpLevel::Images)?;
-    oracle
-        .dump
-        .write(&out_dir.join("oracle_dump.safetensors"))?;
-    let oracle_iters: Vec<Value> = oracle
-        .iterations
+/// [`simple_errors`] of every iteration's output, as JSON.
+fn iteration_errors<T: Real>(r: &RunResult<T>, case: &DemoCase) -> Vec<Value> {
+    r.iterations
         .iter()
         .map(|it| {
             errors_json(simple_errors(
@@ -359,7 +351,19 @@ pub fn run_demo(out_dir: &Path) -> Result<(Value, bool)> {
                 &case.gt_k,
             ))
         })
-        .collect();
+        .collect()
+}
+
+/// Run the whole demo, writing into `out_dir`. Returns the summary JSON and
+/// whether the network dump matched the golden dump.
+pub fn run_demo(out_dir: &Path) -> Result<(Value, bool)> {
+    std::fs::create_dir_all(out_dir).map_err(|e| Error::io(out_dir, e))?;
+    let case = demo_case()?;
+    let oracle = oracle_run::<f64>(&case, DumpLevel::Images)?;
+    oracle
+        .dump
+        .write(&out_dir.join("oracle_dump.safetensors"))?;
+    let oracle_iters = iteration_errors(&oracle, &case);
     overlay_panel(&case, &oracle.pose.cast(), &oracle.k.cast())?
         .save_png(&out_dir.join("overlay_oracle.png"))?;
 
@@ -373,18 +377,7 @@ pub fn run_demo(out_dir: &Path) -> Result<(Value, bool)> {
         .write(&out_dir.join("trained_dump.safetensors"))?;
     overlay_panel(&case, &trained.pose.cast(), &trained.k.cast())?
         .save_png(&out_dir.join("overlay_trained.png"))?;
-    let trained_iters: Vec<Value> = trained
-        .iterations
-        .iter()
-        .map(|it| {
-            errors_json(simple_errors(
-                &it.pose_out,
-                &it.k_out,
-                &case.gt_pose,
-                &case.gt_k,
-            ))
-        })
-        .collect();
+    let trained_iters = iteration_errors(&trained, &case);
     let geometry_only = network_run(&case, DumpLevel::Geometry)?;
     let (bitwise, report) = verify_against_golden(&geometry_only.dump)?;
     let ok = report.passed();

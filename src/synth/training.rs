@@ -64,13 +64,9 @@ struct SceneSamples {
     refiner: Sample,
 }
 
-fn quantise(ni: &NetworkInput<f64>) -> Vec<u8> {
-    quantise_tensor(&ni.input)
-}
-
 fn sample(ni: NetworkInput<f64>, k_in: Intrinsics<f64>, tco_in: Pose<f64>) -> Sample {
     Sample {
-        input: quantise(&ni),
+        input: quantise_tensor(&ni.input),
         k_in,
         k_crop: ni.k_crop,
         tco_in,
@@ -179,7 +175,7 @@ fn shard_bytes(
             Data::U8(
                 samples
                     .iter()
-                    .flat_map(|s| pick(s, refiner).input.clone())
+                    .flat_map(|s| pick(s, refiner).input.iter().copied())
                     .collect(),
             ),
         ),
@@ -298,7 +294,7 @@ pub fn write_training_inputs(
     Ok(files)
 }
 
-/// Quantised network input of a tensor (exposed for tests): `x * 255`
+/// Quantised network input of a tensor: `x * 255`
 /// rounded, clamped to `[0, 255]`.
 pub fn quantise_tensor(t: &Tensor<f64>) -> Vec<u8> {
     t.data()
