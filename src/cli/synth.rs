@@ -59,6 +59,11 @@ pub struct SynthArgs {
     /// noise is multiplied by the (i mod count)-th.
     #[arg(long, value_delimiter = ',', default_values_t = crate::synth::training::DEFAULT_NOISE_SCALES, requires = "network_inputs")]
     pub noise_scales: Vec<f64>,
+    /// Refiner samples of --network-inputs start at an iterate of the
+    /// embedded trained networks' own loop (a uniformly drawn refiner
+    /// iteration) instead of the noisy ground truth (`synth::training`).
+    #[arg(long, requires = "network_inputs")]
+    pub from_trained_iterates: bool,
     /// Scenes per shard file of --network-inputs.
     #[arg(long, default_value_t = 500, requires = "network_inputs",
           value_parser = clap::value_parser!(u64).range(1..))]
@@ -135,12 +140,28 @@ pub fn run(a: SynthArgs) -> Result<i32> {
             ));
         }
         let config = training_config(&a)?;
+        let init = if a.from_trained_iterates {
+            let trained = crate::pipeline::trained::NET_SIZE;
+            if (config.net_h, config.net_w) != trained {
+                return Err(Error::invalid(
+                    "--from-trained-iterates",
+                    format!(
+                        "the embedded trained networks run at {}x{}, not --net-size {}",
+                        trained.0, trained.1, a.net_size
+                    ),
+                ));
+            }
+            crate::synth::training::RefinerInit::TrainedIterates
+        } else {
+            crate::synth::training::RefinerInit::Noise
+        };
         let files = crate::synth::training::write_training_inputs(
             &meshes[0],
             &config,
             a.n as usize,
             a.seed,
             &a.noise_scales,
+            init,
             a.shard_size as usize,
             out.path(),
             &opts,

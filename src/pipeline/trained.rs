@@ -44,3 +44,13 @@ pub fn networks<T: Real>() -> Result<(Net<T>, Net<T>)> {
         load(REFINER, "embedded golden/train/weights/refiner.safetensors")?,
     ))
 }
+
+/// FNV-1a 64 of the embedded coarse then refiner weight bytes, in hex: names
+/// the weights a derived artefact (training inputs from their iterates)
+/// came from.
+pub fn weights_hash() -> String {
+    let mut all = Vec::with_capacity(COARSE.len() + REFINER.len());
+    all.extend_from_slice(COARSE);
+    all.extend_from_slice(REFINER);
+    format!("{:016x}", crate::base::rng::fnv1a64(&all))
+}

@@ -18,6 +18,18 @@
 //!   truth); a draw whose crop fails (a focal at or below 0, the object
 //!   behind the camera) is redrawn from the same stream, up to 100 times.
 //!
+//!
+//! With [`RefinerInit::TrainedIterates`] the refiner sample instead starts
+//! where the embedded trained networks' own loop is
+//! ([`crate::pipeline::trained`], f32, the configuration given): the loop
+//! runs from the coarse sample's `theta^0`, and the refiner sample is the
+//! input of its refiner iteration `j` (`j` uniform in `1..=n_refiner`,
+//! drawn after the coarse draws), rebuilt in f64 from that iteration's
+//! `TCO_in` and `K_in` (with `coarse_only` propagation the coarse `K_out`).
+//! A refiner trained on such samples learns the states it meets at
+//! inference (a DAgger-style round); a loop that fails falls back to the
+//! noise draws.
+//!
 //! Noise stream of scene `i`: `Rng::new((seed + i 0x9E3779B97F4A7C15) ^
 //! 0xD1B54A32D192ED03)`, coarse draws first.
 //!
@@ -48,6 +60,22 @@ use crate::synth::samplers::{perturb_box, refiner_noise_scaled, Rng};
 use crate::synth::writer::{compose_scene, sample_scenes, Scene, SynthMesh};
 use crate::{BBox, Error, Intrinsics, Pose, Result, Tensor};
 
+/// Where the refiner samples start (module doc).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RefinerInit {
+    /// The ground truth with the scaled SPEC 8 refiner noise.
+    Noise,
+    /// An iterate of the embedded trained networks' loop.
+    TrainedIterates,
+}
+
+/// The f32 loop of the embedded trained networks (for
+/// [`RefinerInit::TrainedIterates`]).
+struct TrainedLoop {
+    pipe: Pipeline<f32>,
+    predictor: crate::pipeline::NetworkPredictor<f32>,
+}
+
 /// One sample: the network input and its geometry.
 struct Sample {
     input: Vec<u8>,
@@ -75,6 +103,7 @@ fn sample(ni: NetworkInput<f64>, k_in: Intrinsics<f64>, tco_in: Pose<f64>) -> Sa
 
 fn scene_samples(
     pipe: &Pipeline<f64>,
+    trained: Option<&TrainedLoop>,
     renderer: &Renderer,
     seed: u64,
     noise_scales: &[f64],
@@ -104,6 +133,32 @@ fn scene_samples(
     let bx = perturb_box(&mut rng, &gt_box, (h, w))?;
     let (pose0, k0) = initial_theta(cfg, &bx, &scene.k, (h, w), &pipe.init_points)?;
     let coarse = sample(pipe.network_input(&obs, &k0, &pose0)?, k0, pose0);
+    if let Some(tl) = trained {
+        let j = rng.int_range(1, tl.pipe.geometry.config.n_refiner as i64 + 1) as usize;
+        let obs32 = Observation {
+            image: crate::io::picture::hwc_u8_to_chw::<f32>(&rgb, h, w, 3),
+            bbox: gt_box.cast(),
+            k: scene.k.cast(),
+        };
+        let mut pred = crate::pipeline::NetworkPredictor {
+            coarse: tl.predictor.coarse.clone(),
+            refiner: tl.predictor.refiner.clone(),
+        };
+        if let Ok(run) = tl.pipe.run_from(&obs32, pose0.cast(), k0.cast(), &mut pred) {
+            if let Some(it) = run.iterations.get(j) {
+                let (pose_j, k_j): (Pose<f64>, Intrinsics<f64>) =
+                    (it.pose_in.cast(), it.k_in.cast());
+                if let Ok(ni) = pipe.network_input(&obs, &k_j, &pose_j) {
+                    return Ok(SceneSamples {
+                        index,
+                        scene: scene.clone(),
+                        coarse,
+                        refiner: sample(ni, k_j, pose_j),
+                    });
+                }
+            }
+        }
+    }
     let scale = noise_scales[index % noise_scales.len()];
     let mut last = None;
     for _ in 0..100 {
@@ -225,7 +280,8 @@ pub const DEFAULT_NOISE_SCALES: [f64; 2] = [1.0, 2.0];
 /// Write `n` scenes of `mesh` (seed `seed`) as training shards under `out`
 /// (module doc), with the loop configuration `config` (its `net_h`,
 /// `net_w` set the input size); scene `i`'s refiner noise is scaled by
-/// `noise_scales[i mod len]`. Returns the files written, in order.
+/// `noise_scales[i mod len]`; `refiner_init` says where refiner samples
+/// start. Returns the files written, in order.
 #[allow(clippy::too_many_arguments)]
 pub fn write_training_inputs(
     mesh: &SynthMesh,
@@ -233,6 +289,7 @@ pub fn write_training_inputs(
     n: usize,
     seed: u64,
     noise_scales: &[f64],
+    refiner_init: RefinerInit,
     shard_size: usize,
     out: &Path,
     opts: &LoadOptions,
@@ -254,16 +311,39 @@ pub fn write_training_inputs(
         .first()
         .map(|(_, s)| s.image_hw)
         .ok_or_else(|| Error::invalid("training inputs", "no scenes"))?;
+    let trained = match refiner_init {
+        RefinerInit::Noise => None,
+        RefinerInit::TrainedIterates => {
+            let (coarse, refiner) = crate::pipeline::trained::networks::<f32>()?;
+            let mut pipe32 = Pipeline::with_points(
+                config.clone(),
+                renderer.clone(),
+                image_hw,
+                MeshPoints::<f32>::from_vertices(config, renderer.mesh().vertices())?,
+            )?;
+            pipe32.keep_dump = false;
+            Some(TrainedLoop {
+                pipe: pipe32,
+                predictor: crate::pipeline::NetworkPredictor { coarse, refiner },
+            })
+        }
+    };
     let pipe = Pipeline::with_points(config.clone(), renderer.clone(), image_hw, points)?;
     let crop_points: Vec<[f64; 3]> = pipe.geometry.crop_points.clone();
     // One metadata key (a JSON object), so that the header bytes do not
     // depend on a hash map's order.
-    let info = serde_json::json!({
+    let mut info = serde_json::json!({
         "config": config,
         "seed": seed,
         "mesh": mesh.name,
         "noise_scales": noise_scales,
     });
+    if refiner_init == RefinerInit::TrainedIterates {
+        // The weights the iterates come from, by content.
+        info["refiner_init"] = serde_json::json!({
+            "trained_iterates": crate::pipeline::trained::weights_hash(),
+        });
+    }
     let mut meta = HashMap::new();
     meta.insert("focalpose".to_string(), info.to_string());
     let mut files = Vec::new();
@@ -271,7 +351,17 @@ pub fn write_training_inputs(
         crate::eval::outdir::check_interrupted("synth")?;
         let samples: Vec<SceneSamples> = chunk
             .par_iter()
-            .map(|(i, s)| scene_samples(&pipe, &renderer, seed, noise_scales, *i, s))
+            .map(|(i, s)| {
+                scene_samples(
+                    &pipe,
+                    trained.as_ref(),
+                    &renderer,
+                    seed,
+                    noise_scales,
+                    *i,
+                    s,
+                )
+            })
             .collect::<Result<_>>()?;
         for (stage, refiner) in [("coarse", false), ("refiner", true)] {
             let bytes = shard_bytes(

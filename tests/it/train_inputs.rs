@@ -18,6 +18,10 @@ fn tmp(name: &str) -> PathBuf {
 }
 
 fn write(out: &Path, threads: &str) {
+    write_with(out, threads, &[]);
+}
+
+fn write_with(out: &Path, threads: &str, extra: &[&str]) {
     let o = Command::new(EXE)
         .env("RAYON_NUM_THREADS", threads)
         .env("XDG_CACHE_HOME", out.with_extension("cache"))
@@ -35,6 +39,7 @@ fn write(out: &Path, threads: &str) {
             "--mesh",
             "golden/meshes/toy_chair/chair.obj:chair:toy_chair",
         ])
+        .args(extra)
         .arg("--out")
         .arg(out)
         .current_dir(root())
@@ -159,6 +164,93 @@ fn shards_are_deterministic_and_match_the_renderer() {
     }
     assert_eq!(checked_render, 4);
     for d in [a, b, ds] {
+        let _ = std::fs::remove_dir_all(&d);
+        let _ = std::fs::remove_dir_all(d.with_extension("cache"));
+    }
+}
+
+/// `--from-trained-iterates`: the refiner samples start where the embedded
+/// trained networks' f32 loop is (a state of that loop: f32 values, the
+/// coarse K_out with the GT principal point), the bytes are the same for 1
+/// and 2 threads, the metadata names the weights, and the coarse shards are
+/// those of the noise mode.
+#[test]
+fn trained_iterate_samples_are_loop_states() {
+    let (a, b, c) = (tmp("it_a"), tmp("it_b"), tmp("it_noise"));
+    write_with(&a, "1", &["--from-trained-iterates"]);
+    write_with(&b, "2", &["--from-trained-iterates"]);
+    write(&c, "2");
+    for n in ["coarse_0000", "coarse_0001", "refiner_0000", "refiner_0001"] {
+        let x = std::fs::read(a.join(format!("{n}.safetensors"))).unwrap();
+        assert!(
+            x == std::fs::read(b.join(format!("{n}.safetensors"))).unwrap(),
+            "{n}: threads"
+        );
+        let noise = std::fs::read(c.join(format!("{n}.safetensors"))).unwrap();
+        let da = Dump::read(&a.join(format!("{n}.safetensors"))).unwrap();
+        let dc = Dump::read(&c.join(format!("{n}.safetensors"))).unwrap();
+        if n.starts_with("coarse") {
+            assert_eq!(f64s(&da, "TCO_in"), f64s(&dc, "TCO_in"), "{n}");
+            assert_eq!(
+                da.get("input").unwrap().data,
+                dc.get("input").unwrap().data,
+                "{n}"
+            );
+        } else {
+            assert!(x != noise, "{n}: iterates equal the noise mode");
+        }
+    }
+    let mut states = 0;
+    for shard in 0..2 {
+        let d = Dump::read(&a.join(format!("refiner_{shard:04}.safetensors"))).unwrap();
+        // (Dump::read takes the `focalpose` metadata object as its meta.)
+        let info = serde_json::Value::Object(d.meta.clone());
+        let h = info["refiner_init"]["trained_iterates"].as_str().unwrap();
+        assert_eq!(h.len(), 16, "{info}");
+        let (k_in, k_gt) = (f64s(&d, "K_in"), f64s(&d, "K_gt"));
+        let (t_in, t_gt) = (f64s(&d, "TCO_in"), f64s(&d, "TCO_gt"));
+        for i in 0..k_in.len() / 9 {
+            let k = &k_in[9 * i..9 * i + 9];
+            for v in k.iter().chain(&t_in[16 * i..16 * i + 16]) {
+                assert_eq!(
+                    *v, *v as f32 as f64,
+                    "refiner {shard}/{i}: {v} is not an f32 state"
+                );
+            }
+            assert_eq!(k[0], k[4], "square pixels");
+            assert_eq!(k[2] as f32, k_gt[9 * i + 2] as f32, "principal point x");
+            assert_eq!(k[5] as f32, k_gt[9 * i + 5] as f32, "principal point y");
+            // Neither the initial focal (600) nor the ground truth.
+            assert!(k[0] != 600.0 && (k[0] - k_gt[9 * i]).abs() > 1e-3, "{k:?}");
+            let dt: f64 = (0..16)
+                .map(|j| (t_in[16 * i + j] - t_gt[16 * i + j]).abs())
+                .sum();
+            assert!(dt > 1e-4, "refiner {shard}/{i}: the ground truth");
+            states += 1;
+        }
+    }
+    assert_eq!(states, 5);
+    // Another network size than the trained one is refused.
+    let o = Command::new(EXE)
+        .args([
+            "synth",
+            "--network-inputs",
+            "--from-trained-iterates",
+            "--n",
+            "1",
+        ])
+        .args(["--net-size", "240x320", "--out"])
+        .arg(tmp("it_size"))
+        .current_dir(root())
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("--from-trained-iterates") && err.contains("120x160"),
+        "{err}"
+    );
+    for d in [a, b, c] {
         let _ = std::fs::remove_dir_all(&d);
         let _ = std::fs::remove_dir_all(d.with_extension("cache"));
     }
