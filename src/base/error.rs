@@ -128,3 +128,9 @@ pub fn ensure_finite<T: crate::Real>(what: &str, values: &[T]) -> Result<()> {
         Err(Error::non_finite(what))
     }
 }
+
+impl From<std::convert::Infallible> for Error {
+    fn from(e: std::convert::Infallible) -> Self {
+        match e {}
+    }
+}

@@ -27,9 +27,19 @@ pub const ENV_VAR: &str = "FOCALPOSE_LIMITS";
 /// Every resource limit of the readers. All counts are inclusive maxima.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Limits {
-    /// Largest file read into memory whole (checkpoints, safetensors, dumps,
-    /// OBJ, MTL, dataset JSON), in bytes. Default 4 GiB.
+    /// Largest file read into memory whole (checkpoints, safetensors,
+    /// dumps read whole, OBJ, MTL, images, points files), in bytes. Default
+    /// 512 MiB: a whole read holds the bytes and what is parsed from them
+    /// (an OBJ of nothing but `v 0 0 0` lines peaks at ~2.5x its size).
     pub max_file_bytes: u64,
+    /// Largest JSON document or JSON-lines file (datasets, predictions,
+    /// shard `meta.json`, a dump's metadata), in bytes: a parsed JSON value
+    /// takes up to ~16x its text. Default 64 MiB.
+    pub max_json_bytes: u64,
+    /// Largest dump read tensor by tensor (`compare`, `run --replay`), in
+    /// bytes: their memory follows the tensors held at once, not the file
+    /// size. Default 4 GiB.
+    pub max_dump_bytes: u64,
     /// Largest observation image, in pixels (`W * H` from the header,
     /// checked before decoding). Default 2^26 (64 Mpx).
     pub max_image_pixels: u64,
@@ -44,12 +54,18 @@ pub struct Limits {
     pub max_triangles: u64,
     /// Largest element count of one tensor read from a checkpoint,
     /// safetensors file or dump (checked from the declared shape, before the
-    /// tensor is gathered). Default 2^28.
+    /// tensor is gathered). Default 2^25 (32 Mi elements: `compare` holds
+    /// a pair of them and their f64 copies, 1 GiB at f64).
     pub max_tensor_elements: u64,
     /// Largest uncompressed size of one zip entry of a `torch.save`
     /// checkpoint (checked from the zip directory before inflating). Default
-    /// 4 GiB.
+    /// 512 MiB.
     pub max_zip_entry_bytes: u64,
+    /// Largest total uncompressed size of the storages of one `torch.save`
+    /// checkpoint (a zip may compress gigabytes of zeros into kilobytes),
+    /// checked before each storage is inflated. Default 384 MiB (a
+    /// checkpoint at both this and `max_file_bytes` peaks at 1.5 GiB).
+    pub max_checkpoint_bytes: u64,
     /// Largest `data.pkl` of a checkpoint, in bytes. Default 2^28.
     pub max_pickle_bytes: u64,
     /// Largest nesting depth of pickle containers. Default 64.
@@ -90,13 +106,16 @@ impl Default for Limits {
     /// The documented defaults (see each field and `docs/limits.md`).
     fn default() -> Self {
         Limits {
-            max_file_bytes: 1 << 32,
+            max_file_bytes: 512 << 20,
+            max_json_bytes: 64 << 20,
+            max_dump_bytes: 1 << 32,
             max_image_pixels: 1 << 26,
             max_texture_pixels: 64 << 20,
             max_decode_bytes: 1 << 30,
             max_triangles: 5_000_000,
-            max_tensor_elements: 1 << 28,
-            max_zip_entry_bytes: 1 << 32,
+            max_tensor_elements: 1 << 25,
+            max_zip_entry_bytes: 512 << 20,
+            max_checkpoint_bytes: 384 << 20,
             max_pickle_bytes: 1 << 28,
             max_pickle_depth: 64,
             max_pickle_values: 1 << 22,
@@ -114,14 +133,17 @@ static GLOBAL: OnceLock<Limits> = OnceLock::new();
 
 impl Limits {
     /// The names accepted in [`ENV_VAR`] (the field names).
-    pub const NAMES: [&'static str; 16] = [
+    pub const NAMES: [&'static str; 19] = [
         "max_file_bytes",
+        "max_json_bytes",
+        "max_dump_bytes",
         "max_image_pixels",
         "max_texture_pixels",
         "max_decode_bytes",
         "max_triangles",
         "max_tensor_elements",
         "max_zip_entry_bytes",
+        "max_checkpoint_bytes",
         "max_pickle_bytes",
         "max_pickle_depth",
         "max_pickle_values",
@@ -136,12 +158,15 @@ impl Limits {
     fn slot(&mut self, name: &str) -> Option<&mut u64> {
         Some(match name {
             "max_file_bytes" => &mut self.max_file_bytes,
+            "max_json_bytes" => &mut self.max_json_bytes,
+            "max_dump_bytes" => &mut self.max_dump_bytes,
             "max_image_pixels" => &mut self.max_image_pixels,
             "max_texture_pixels" => &mut self.max_texture_pixels,
             "max_decode_bytes" => &mut self.max_decode_bytes,
             "max_triangles" => &mut self.max_triangles,
             "max_tensor_elements" => &mut self.max_tensor_elements,
             "max_zip_entry_bytes" => &mut self.max_zip_entry_bytes,
+            "max_checkpoint_bytes" => &mut self.max_checkpoint_bytes,
             "max_pickle_bytes" => &mut self.max_pickle_bytes,
             "max_pickle_depth" => &mut self.max_pickle_depth,
             "max_pickle_values" => &mut self.max_pickle_values,

@@ -5,8 +5,7 @@
 
 use std::path::PathBuf;
 
-use crate::dump::compare::{compare_with, Stage, Tolerance, Tolerances};
-use crate::dump::Dump;
+use crate::dump::compare::{Stage, Tolerance, Tolerances};
 use crate::eval::outdir::OutDir;
 use crate::{Error, Result};
 
@@ -101,15 +100,17 @@ pub fn run(args: CompareArgs) -> Result<i32> {
         )?),
         None => None,
     };
-    let a = Dump::read(&args.a)?;
-    let b = Dump::read(&args.b)?;
-    let report = compare_with(&a, &b, &tols, &args.allow_missing);
+    // Read tensor by tensor: memory follows the largest tensor pair, not
+    // the dumps' sizes.
+    let a = crate::dump::DumpIndex::open(&args.a)?;
+    let b = crate::dump::DumpIndex::open(&args.b)?;
+    let report = crate::dump::compare::compare_sources(&a, &b, &tols, &args.allow_missing)?;
     if let Some(out) = out {
         let labels = crate::dump::report::ReportLabels {
             a: args.a.display().to_string(),
             b: args.b.display().to_string(),
         };
-        crate::dump::report::write_report(out.path(), &a, &b, &report, &labels)?;
+        crate::dump::report::write_report_from(out.path(), &a, &b, &report, &labels)?;
         let index = out.dest().join("index.html");
         out.commit()?;
         eprintln!("report: {}", index.display());

@@ -18,9 +18,58 @@
 use serde::Serialize;
 
 use crate::dump::names::{DumpLevel, Name};
-use crate::dump::{Dump, DumpData, DumpTensor};
+use crate::dump::{Dump, DumpData, DumpIndex, DumpTensor};
 
 pub use crate::dump::names::Stage;
+
+/// Where a comparison reads its tensors: a [`Dump`] in memory, or a
+/// [`DumpIndex`] on disk (the CLI: one tensor pair in memory at a time).
+pub trait TensorSource {
+    /// Why a tensor could not be read ([`std::convert::Infallible`] for a
+    /// dump in memory).
+    type Error: Into<crate::Error>;
+    /// Tensor names in pipeline order.
+    fn tensor_names(&self) -> Vec<&str>;
+    /// True when tensor `name` is present.
+    fn has(&self, name: &str) -> bool;
+    /// Tensor `name`, `None` when absent.
+    fn tensor(
+        &self,
+        name: &str,
+    ) -> std::result::Result<Option<std::borrow::Cow<'_, DumpTensor>>, Self::Error>;
+}
+
+impl TensorSource for Dump {
+    type Error = std::convert::Infallible;
+    fn tensor_names(&self) -> Vec<&str> {
+        self.tensors().iter().map(|t| t.name.as_str()).collect()
+    }
+    fn has(&self, name: &str) -> bool {
+        self.get(name).is_some()
+    }
+    fn tensor(
+        &self,
+        name: &str,
+    ) -> std::result::Result<Option<std::borrow::Cow<'_, DumpTensor>>, Self::Error> {
+        Ok(self.get(name).map(std::borrow::Cow::Borrowed))
+    }
+}
+
+impl TensorSource for DumpIndex {
+    type Error = crate::Error;
+    fn tensor_names(&self) -> Vec<&str> {
+        self.names().iter().map(String::as_str).collect()
+    }
+    fn has(&self, name: &str) -> bool {
+        self.contains(name)
+    }
+    fn tensor(
+        &self,
+        name: &str,
+    ) -> std::result::Result<Option<std::borrow::Cow<'_, DumpTensor>>, Self::Error> {
+        Ok(self.load(name)?.map(std::borrow::Cow::Owned))
+    }
+}
 
 /// Tolerance of one stage.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
@@ -365,9 +414,13 @@ pub fn glob_match(pattern: &str, name: &str) -> bool {
 
 /// The level of a dump: the highest level of its interface names.
 pub fn dump_level(d: &Dump) -> Option<DumpLevel> {
-    d.tensors()
-        .iter()
-        .filter_map(|t| Name::parse(&t.name))
+    level_of(d)
+}
+
+fn level_of<S: TensorSource + ?Sized>(d: &S) -> Option<DumpLevel> {
+    d.tensor_names()
+        .into_iter()
+        .filter_map(Name::parse)
         .map(|n| n.level())
         .max()
 }
@@ -382,25 +435,44 @@ pub fn compare(a: &Dump, b: &Dump, tol: &Tolerances) -> Report {
 /// coverage (module doc): `allow_missing` are glob patterns of reference
 /// names `a` need not hold.
 pub fn compare_with(a: &Dump, b: &Dump, tol: &Tolerances, allow_missing: &[String]) -> Report {
+    match compare_sources(a, b, tol, allow_missing) {
+        Ok(r) => r,
+        Err(e) => match e {},
+    }
+}
+
+/// [`compare_with`] on any [`TensorSource`]s; one tensor of each is held
+/// at a time (besides what the sources hold).
+pub fn compare_sources<S: TensorSource>(
+    a: &S,
+    b: &S,
+    tol: &Tolerances,
+    allow_missing: &[String],
+) -> std::result::Result<Report, S::Error> {
     let mut tensors = Vec::new();
     let mut only_in_a = Vec::new();
-    for ta in a.tensors() {
-        match b.get(&ta.name) {
-            Some(tb) => tensors.push(compare_tensor(
-                ta,
-                tb,
-                tol.of(crate::dump::names::stage_of(&ta.name)),
-            )),
-            None => only_in_a.push(ta.name.clone()),
+    for name in a.tensor_names() {
+        match b.tensor(name)? {
+            Some(tb) => {
+                let Some(ta) = a.tensor(name)? else {
+                    continue;
+                };
+                tensors.push(compare_tensor(
+                    &ta,
+                    &tb,
+                    tol.of(crate::dump::names::stage_of(name)),
+                ))
+            }
+            None => only_in_a.push(name.to_string()),
         }
     }
     let only_in_b: Vec<String> = b
-        .tensors()
-        .iter()
-        .filter(|t| a.get(&t.name).is_none())
-        .map(|t| t.name.clone())
+        .tensor_names()
+        .into_iter()
+        .filter(|n| !a.has(n))
+        .map(str::to_string)
         .collect();
-    let level_a = dump_level(a);
+    let level_a = level_of(a);
     let required = level_a.unwrap_or(DumpLevel::Geometry);
     let (mut missing, mut missing_allowed) = (Vec::new(), Vec::new());
     for name in &only_in_b {
@@ -414,7 +486,7 @@ pub fn compare_with(a: &Dump, b: &Dump, tol: &Tolerances, allow_missing: &[Strin
     }
     let first_failure = tensors.iter().find(|t| !t.pass).map(|t| t.name.clone());
     let n_failed = tensors.iter().filter(|t| !t.pass).count();
-    Report {
+    Ok(Report {
         tensors,
         extra: only_in_a.clone(),
         only_in_a,
@@ -424,7 +496,7 @@ pub fn compare_with(a: &Dump, b: &Dump, tol: &Tolerances, allow_missing: &[Strin
         level_a,
         missing,
         missing_allowed,
-    }
+    })
 }
 
 #[cfg(test)]

@@ -147,51 +147,144 @@ impl Dump {
         limits: &crate::base::limits::Limits,
     ) -> Result<Self> {
         let parsed = crate::io::safetensors::parse(bytes, source, limits)?;
-        let mut meta = serde_json::Map::new();
-        if let Some(m) = &parsed.metadata {
-            if let Some(s) = m.get("focalpose") {
-                match serde_json::from_str::<Value>(s) {
-                    Ok(Value::Object(o)) => meta = o,
-                    _ => {
-                        return Err(Error::format(
-                            source,
-                            "metadata key 'focalpose' is not a JSON object",
-                        ))
-                    }
-                }
-            }
-        }
-        // Pipeline order from the metadata; names it does not list follow,
-        // sorted.
-        // (Sets keep this linear: a hostile header may list millions of
-        // names.)
+        let names: Vec<&str> = parsed.tensors.iter().map(|t| t.name.as_str()).collect();
+        let (meta, order) = meta_and_order(parsed.metadata.as_ref(), &names, source)?;
         let mut by_name: HashMap<String, DumpTensor> = parsed
             .tensors
             .into_iter()
             .map(|t| (t.name.clone(), t))
             .collect();
-        let mut tensors = Vec::with_capacity(by_name.len());
-        if let Some(Value::Array(order)) = meta.get("order") {
-            for v in order {
-                if let Value::String(s) = v {
-                    if let Some(t) = by_name.remove(s.as_str()) {
-                        tensors.push(t);
-                    }
-                }
-            }
-        }
-        let mut rest: Vec<DumpTensor> = by_name.into_values().collect();
-        rest.sort_by(|a, b| a.name.cmp(&b.name));
-        tensors.extend(rest);
-        meta.remove("order");
+        let tensors = order.iter().filter_map(|n| by_name.remove(n)).collect();
         Ok(Dump { tensors, meta })
     }
 
-    /// Read a dump file.
+    /// Read a dump file whole, bounded by `max_file_bytes` (through
+    /// [`DumpIndex`]: the tensors are held once, never next to a copy of
+    /// the file's bytes). Larger dumps are read tensor by tensor with
+    /// [`DumpIndex::open`].
     pub fn read(path: &Path) -> Result<Self> {
         let l = crate::base::limits::Limits::global();
-        let bytes = crate::io::fs::read_file_bounded_by(path, l.max_file_bytes)?;
-        Self::from_bytes_limited(&bytes, &path.display().to_string(), l)
+        DumpIndex::open_within(path, l.max_file_bytes)?.load_where(|_| true)
+    }
+}
+
+/// The metadata object (key `focalpose`, its JSON bounded by
+/// `max_json_bytes`) and the tensor order of a dump whose tensors are
+/// `names` (sorted): the pipeline order of the metadata's `order`, then the
+/// names it does not list, sorted.
+fn meta_and_order(
+    metadata: Option<&HashMap<String, String>>,
+    names: &[&str],
+    source: &str,
+) -> Result<(serde_json::Map<String, Value>, Vec<String>)> {
+    let mut meta = serde_json::Map::new();
+    if let Some(s) = metadata.and_then(|m| m.get("focalpose")) {
+        let l = crate::base::limits::Limits::global();
+        crate::base::limits::Limits::check(
+            format!("{source}: bytes of the metadata JSON"),
+            l.max_json_bytes,
+            s.len() as u64,
+        )?;
+        match serde_json::from_str::<Value>(s) {
+            Ok(Value::Object(o)) => meta = o,
+            _ => {
+                return Err(Error::format(
+                    source,
+                    "metadata key 'focalpose' is not a JSON object",
+                ))
+            }
+        }
+    }
+    // (Sets keep this linear: a hostile header may list millions of names.)
+    let mut left: std::collections::HashSet<&str> = names.iter().copied().collect();
+    let mut order = Vec::with_capacity(names.len());
+    if let Some(Value::Array(listed)) = meta.get("order") {
+        for v in listed {
+            if let Value::String(s) = v {
+                if left.remove(s.as_str()) {
+                    order.push(s.clone());
+                }
+            }
+        }
+    }
+    // `names` is sorted: the rest follows in that order.
+    order.extend(
+        names
+            .iter()
+            .filter(|n| left.contains(*n))
+            .map(|n| n.to_string()),
+    );
+    meta.remove("order");
+    Ok((meta, order))
+}
+
+/// A dump file opened for reading tensor by tensor
+/// ([`crate::io::safetensors::LazyFile`]): `compare` and `run --replay`
+/// read dumps this way, so their memory follows the tensors they hold at
+/// once, not the file's size (bounded by `max_dump_bytes`; each tensor by
+/// `max_tensor_elements`).
+pub struct DumpIndex {
+    file: crate::io::safetensors::LazyFile,
+    order: Vec<String>,
+    /// The dump's JSON metadata (as [`Dump::meta`]).
+    pub meta: serde_json::Map<String, Value>,
+    origin: String,
+}
+
+impl DumpIndex {
+    /// Open a dump file (at most `max_dump_bytes`) and read its header.
+    pub fn open(path: &Path) -> Result<Self> {
+        Self::open_within(path, crate::base::limits::Limits::global().max_dump_bytes)
+    }
+
+    /// [`DumpIndex::open`] for a file of at most `max_bytes`.
+    pub fn open_within(path: &Path, max_bytes: u64) -> Result<Self> {
+        let l = crate::base::limits::Limits::global();
+        let file = crate::io::safetensors::LazyFile::open(path, max_bytes, l)?;
+        let origin = path.display().to_string();
+        let names: Vec<&str> = file.names().collect();
+        let (meta, order) = meta_and_order(file.metadata().as_ref(), &names, &origin)?;
+        Ok(DumpIndex {
+            file,
+            order,
+            meta,
+            origin,
+        })
+    }
+
+    /// The tensor names in pipeline order.
+    pub fn names(&self) -> &[String] {
+        &self.order
+    }
+
+    /// True when the dump holds tensor `name`.
+    pub fn contains(&self, name: &str) -> bool {
+        self.file.contains(name)
+    }
+
+    /// Read tensor `name` (`None` when absent).
+    pub fn load(&self, name: &str) -> Result<Option<DumpTensor>> {
+        self.file.load(name)
+    }
+
+    /// The file as errors name it.
+    pub fn origin(&self) -> &str {
+        &self.origin
+    }
+
+    /// A [`Dump`] of the tensors whose names `keep` accepts (in order) and
+    /// the metadata.
+    pub fn load_where(&self, keep: impl Fn(&str) -> bool) -> Result<Dump> {
+        let mut tensors = Vec::new();
+        for n in self.order.iter().filter(|n| keep(n)) {
+            if let Some(t) = self.file.load(n)? {
+                tensors.push(t);
+            }
+        }
+        Ok(Dump {
+            tensors,
+            meta: self.meta.clone(),
+        })
     }
 }
 

@@ -24,7 +24,7 @@
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
-use crate::dump::compare::{Report, Stage, TensorDiff};
+use crate::dump::compare::{Report, Stage, TensorDiff, TensorSource};
 use crate::dump::{Dump, DumpData, DumpTensor};
 use crate::io::fs::write_atomic;
 use crate::io::picture::Picture;
@@ -317,6 +317,18 @@ pub fn write_report(
     report: &Report,
     labels: &ReportLabels,
 ) -> Result<ReportFiles> {
+    write_report_from(dir, a, b, report, labels)
+}
+
+/// [`write_report`] reading the image-like tensors from any
+/// [`TensorSource`] (the CLI: [`crate::dump::DumpIndex`]).
+pub fn write_report_from<S: TensorSource>(
+    dir: &Path,
+    a: &S,
+    b: &S,
+    report: &Report,
+    labels: &ReportLabels,
+) -> Result<ReportFiles> {
     let img_dir = dir.join("img");
     std::fs::create_dir_all(&img_dir).map_err(|e| Error::io(&img_dir, e))?;
     let mut images = Vec::new();
@@ -356,20 +368,23 @@ fn display_range(c: usize, h: usize, w: usize, va: &[f64], vb: &[f64]) -> (f64, 
 
 /// The pictures (A, B, heatmap) of one image-like tensor, written under
 /// `dir/img`, and its HTML section; `None` for a tensor that is not drawn.
-fn image_section(
+fn image_section<S: TensorSource>(
     dir: &Path,
-    a: &Dump,
-    b: &Dump,
+    a: &S,
+    b: &S,
     t: &TensorDiff,
     first: bool,
 ) -> Result<Option<(String, Vec<String>)>> {
     if !is_image_like(&t.name) || t.shape_mismatch {
         return Ok(None);
     }
-    let (Some(ta), Some(tb)) = (a.get(&t.name), b.get(&t.name)) else {
+    let (Some(ta), Some(tb)) = (
+        a.tensor(&t.name).map_err(Into::into)?,
+        b.tensor(&t.name).map_err(Into::into)?,
+    ) else {
         return Ok(None);
     };
-    let (Some((c, h, w, va, ua)), Some((_, _, _, vb, ub))) = (planes(ta), planes(tb)) else {
+    let (Some((c, h, w, va, ua)), Some((_, _, _, vb, ub))) = (planes(&ta), planes(&tb)) else {
         return Ok(None);
     };
     let stem = file_stem(&t.name);

@@ -156,7 +156,7 @@ fn parse_errs(file: &str, ln: usize, f: &[String]) -> Result<PoseErrors<f64>> {
 
 fn read_csv_rows(path: &Path, header: &str, ncol: usize) -> Result<Vec<(usize, Vec<String>)>> {
     let file = path.display().to_string();
-    let text = crate::io::fs::read_text(path)?;
+    let text = crate::io::fs::read_json_text(path)?;
     let mut records = csv_records(&text).into_iter();
     match records.next() {
         Some((_, h)) if h.join(",") == header => {}
@@ -249,7 +249,7 @@ pub fn read_outputs(dir: &Path) -> Result<(EvalResults, (usize, usize, usize))> 
 /// `meta.json` of an output folder: the dataset name and `(k, n, len)`.
 fn read_meta(dir: &Path) -> Result<(String, (usize, usize, usize))> {
     let mp = dir.join("meta.json");
-    let text = crate::io::fs::read_text(&mp)?;
+    let text = crate::io::fs::read_json_text(&mp)?;
     let mfile = mp.display().to_string();
     let meta: Value =
         serde_json::from_str(&text).map_err(|e| Error::format(&mfile, e.to_string()))?;

@@ -88,7 +88,7 @@ fn list_files(dir: &Path) -> Result<Vec<String>> {
 /// The files a manifest lists.
 fn read_manifest(dir: &Path) -> Result<Vec<String>> {
     let p = dir.join(MANIFEST);
-    let text = crate::io::fs::read_text_bounded_by(&p, 64 << 20)?;
+    let text = crate::io::fs::read_json_text(&p)?;
     let v: Value = serde_json::from_str(&text)
         .map_err(|e| Error::format(p.display().to_string(), e.to_string()))?;
     let files = v

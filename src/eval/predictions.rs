@@ -102,7 +102,7 @@ pub fn parse_predictions(text: &str, file: &str) -> Result<Vec<PredictionEntry>>
 /// the bounded reader: a FIFO, a device or a directory is refused, and so
 /// is a file over `max_file_bytes`.
 pub fn read_predictions(path: &Path) -> Result<Vec<PredictionEntry>> {
-    let text = crate::io::fs::read_text(path)?;
+    let text = crate::io::fs::read_json_text(path)?;
     parse_predictions(&text, &path.display().to_string())
 }
 

@@ -25,7 +25,7 @@ use crate::base::limits::Limits;
 use crate::{Error, Result};
 
 /// What a path is, from `symlink_metadata` (a symlink is not followed).
-fn kind_name(ft: &std::fs::FileType) -> &'static str {
+pub(crate) fn kind_name(ft: &std::fs::FileType) -> &'static str {
     #[cfg(unix)]
     {
         use std::os::unix::fs::FileTypeExt;
@@ -103,6 +103,13 @@ pub fn read_text_bounded_by(path: &Path, limit: u64) -> Result<String> {
 /// [`read_text_bounded_by`] with the global `max_file_bytes` limit.
 pub fn read_text(path: &Path) -> Result<String> {
     read_text_bounded_by(path, Limits::global().max_file_bytes)
+}
+
+/// A JSON or JSON-lines file as text, bounded by the global
+/// `max_json_bytes` (a parsed JSON value, or CSV rows as strings, take up to
+/// ~16-20x their text).
+pub fn read_json_text(path: &Path) -> Result<String> {
+    read_text_bounded_by(path, Limits::global().max_json_bytes)
 }
 
 /// FNV-1a 64 of a file's bytes (read bounded by the global

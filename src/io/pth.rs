@@ -803,6 +803,7 @@ pub fn read_torch_zip_limited(
     )?;
     let refs = parse_pickle_limited(&data, origin, limits)?;
     let mut storages: HashMap<String, (StorageType, Vec<u8>)> = HashMap::new();
+    let mut inflated: u64 = 0;
     let mut out = Vec::with_capacity(refs.len());
     for (name, t) in refs {
         let nbytes = t.numel.checked_mul(t.dtype.bytes()).ok_or_else(|| {
@@ -810,6 +811,12 @@ pub fn read_torch_zip_limited(
         })?;
         if !storages.contains_key(&t.key) {
             let entry = format!("{prefix}data/{}", t.key);
+            inflated = inflated.saturating_add(nbytes);
+            Limits::check(
+                format!("{origin}: total bytes of the checkpoint's storages"),
+                limits.max_checkpoint_bytes,
+                inflated,
+            )?;
             let b = read_entry(
                 &mut zip,
                 &entry,

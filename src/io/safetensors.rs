@@ -192,6 +192,159 @@ pub fn parse(bytes: &[u8], origin: &str, limits: &Limits) -> Result<Parsed> {
     })
 }
 
+/// A safetensors file read tensor by tensor (dumps given to `compare` and
+/// `run --replay`, which may be larger than memory should hold): the
+/// header is read and validated as [`parse`] validates it (the crate's
+/// `Metadata` checks: contiguous offsets, sizes matching shapes and dtypes,
+/// the data ending at the end of the file; element counts bounded by
+/// `max_tensor_elements`; only the dtypes of [`Data`]), and each tensor is
+/// read from its byte range when asked for. Memory: the header plus the
+/// tensors asked for.
+pub struct LazyFile {
+    file: std::fs::File,
+    origin: String,
+    data_start: u64,
+    /// `(name, dtype, shape, byte range in the data section)`, sorted by name.
+    entries: Vec<(String, Dtype, Vec<usize>, (usize, usize))>,
+    metadata: Option<HashMap<String, String>>,
+}
+
+impl LazyFile {
+    /// Open `path`: a regular file of at most `max_bytes` bytes (checked
+    /// from its metadata, before reading), its header read and validated.
+    pub fn open(path: &std::path::Path, max_bytes: u64, limits: &Limits) -> Result<Self> {
+        let origin = path.display().to_string();
+        let meta = std::fs::metadata(path).map_err(|e| Error::io(path, e))?;
+        if !meta.file_type().is_file() {
+            return Err(Error::invalid(
+                "input file",
+                format!(
+                    "{origin} is {}, not a regular file",
+                    crate::io::fs::kind_name(&meta.file_type())
+                ),
+            ));
+        }
+        if meta.len() > max_bytes {
+            return Err(Error::Limit {
+                what: format!("file size of {origin}"),
+                limit: max_bytes,
+                got: meta.len(),
+            });
+        }
+        let file = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
+        let invalid = |e: String, head: &[u8]| {
+            let hint = if head.starts_with(b"PK\x03\x04") {
+                " (this is a zip archive: a torch.save checkpoint is read as .pth/.pth.tar weights)"
+            } else {
+                ""
+            };
+            Error::format(&origin, format!("not a valid safetensors file: {e}{hint}"))
+        };
+        let len = meta.len();
+        let mut head = [0u8; 8];
+        if len < 8 {
+            return Err(invalid("header too small".into(), &[]));
+        }
+        read_at(&file, &mut head, 0).map_err(|e| Error::io(path, e))?;
+        let n = u64::from_le_bytes(head);
+        if n > MAX_HEADER_BYTES as u64 {
+            return Err(invalid("header too large".into(), &head));
+        }
+        if n.checked_add(8).is_none_or(|end| end > len) {
+            return Err(invalid("invalid header length".into(), &head));
+        }
+        let mut hbytes = vec![0u8; n as usize];
+        read_at(&file, &mut hbytes, 8).map_err(|e| Error::io(path, e))?;
+        let text = std::str::from_utf8(&hbytes)
+            .map_err(|e| invalid(format!("invalid header: {e}"), &head))?;
+        let md: safetensors::tensor::Metadata = serde_json::from_str(text)
+            .map_err(|e| invalid(format!("invalid header deserialization: {e}"), &head))?;
+        if md.data_len() as u64 + 8 + n != len {
+            return Err(invalid("metadata incomplete buffer".into(), &head));
+        }
+        let mut entries = Vec::new();
+        for (name, info) in md.tensors() {
+            let numel = info
+                .shape
+                .iter()
+                .try_fold(1u64, |a, &d| a.checked_mul(d as u64))
+                .unwrap_or(u64::MAX);
+            Limits::check(
+                format!("{origin}: elements of tensor {name}"),
+                limits.max_tensor_elements,
+                numel,
+            )?;
+            if !matches!(
+                info.dtype,
+                Dtype::F32 | Dtype::F64 | Dtype::U8 | Dtype::U32 | Dtype::I64
+            ) {
+                return Err(Error::format(
+                    &origin,
+                    format!(
+                        "tensor {name}: unsupported dtype {:?} (F32, F64, U8, U32, I64)",
+                        info.dtype
+                    ),
+                ));
+            }
+            entries.push((name, info.dtype, info.shape.clone(), info.data_offsets));
+        }
+        entries.sort_by(|a, b| a.0.cmp(&b.0));
+        Ok(LazyFile {
+            file,
+            origin,
+            data_start: 8 + n,
+            entries,
+            metadata: md.metadata().clone(),
+        })
+    }
+
+    /// The tensor names, sorted.
+    pub fn names(&self) -> impl Iterator<Item = &str> {
+        self.entries.iter().map(|e| e.0.as_str())
+    }
+
+    /// The `__metadata__` map, when present.
+    pub fn metadata(&self) -> &Option<HashMap<String, String>> {
+        &self.metadata
+    }
+
+    /// True when the file holds tensor `name`.
+    pub fn contains(&self, name: &str) -> bool {
+        self.entries
+            .binary_search_by(|e| e.0.as_str().cmp(name))
+            .is_ok()
+    }
+
+    /// Read tensor `name` (`None` when absent).
+    pub fn load(&self, name: &str) -> Result<Option<NamedTensor>> {
+        let Ok(i) = self.entries.binary_search_by(|e| e.0.as_str().cmp(name)) else {
+            return Ok(None);
+        };
+        let (name, dtype, shape, (s, e)) = &self.entries[i];
+        let mut bytes = vec![0u8; e - s];
+        read_at(&self.file, &mut bytes, self.data_start + *s as u64)
+            .map_err(|err| Error::io(std::path::Path::new(&self.origin), err))?;
+        let data = match dtype {
+            Dtype::F32 => Data::F32(from_le(&bytes, f32::from_le_bytes)),
+            Dtype::F64 => Data::F64(from_le(&bytes, f64::from_le_bytes)),
+            Dtype::U8 => Data::U8(bytes),
+            Dtype::U32 => Data::U32(from_le(&bytes, u32::from_le_bytes)),
+            _ => Data::I64(from_le(&bytes, i64::from_le_bytes)),
+        };
+        Ok(Some(NamedTensor {
+            name: name.clone(),
+            shape: shape.clone(),
+            data,
+        }))
+    }
+}
+
+/// `read_exact` at an offset (no shared cursor).
+fn read_at(f: &std::fs::File, buf: &mut [u8], offset: u64) -> std::io::Result<()> {
+    use std::os::unix::fs::FileExt;
+    f.read_exact_at(buf, offset)
+}
+
 /// Serialise named tensors (and optional string metadata) to safetensors
 /// bytes. The bytes depend only on the tensors and the metadata.
 pub fn serialize(

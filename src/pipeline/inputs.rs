@@ -101,7 +101,22 @@ impl RecordedRun {
     /// Read the dump at `path`; one without network outputs
     /// (`iter01/outputs`) is no run dump.
     pub fn read(path: &Path) -> Result<Self> {
-        let dump = Dump::read(path)?;
+        // Only what a replay uses: the network outputs, features and layer
+        // taps the replay predictor feeds back, and the recorded points
+        // (read tensor by tensor: the images of a long run's dump never
+        // come into memory).
+        use crate::dump::names::Name;
+        let index = crate::dump::DumpIndex::open(path)?;
+        let dump = index.load_where(|n| {
+            n.starts_with("points/")
+                || matches!(
+                    Name::parse(n),
+                    Some(Name::Iter(
+                        _,
+                        IterTensor::Outputs | IterTensor::Features | IterTensor::Layer(_)
+                    ))
+                )
+        })?;
         let origin = path.display().to_string();
         let recorded = (1..)
             .take_while(|&i| dump.get(&iter_name(i, IterTensor::Outputs)).is_some())

@@ -273,7 +273,7 @@ pub fn mesh_database(path: &Path) -> Result<Vec<PathBuf>> {
         walk(path, &mut out)?;
         out.sort();
     } else {
-        let text = crate::io::fs::read_text(path)?;
+        let text = crate::io::fs::read_json_text(path)?;
         let base = path.parent().map(Path::to_path_buf).unwrap_or_default();
         out = text
             .lines()

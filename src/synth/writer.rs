@@ -152,18 +152,29 @@ fn join_lexically(folder: &Path, name: &str) -> String {
 /// one warning (already printed when the mesh was loaded), or under strict
 /// materials an [`Error::Material`].
 fn missing_copy(m: &SynthMesh, path: &Path, what: &str, opts: &LoadOptions) -> Result<()> {
+    unusable_copy(m, path, what, "not found", opts)
+}
+
+/// [`missing_copy`] for a file that is there but unusable (`why`).
+fn unusable_copy(
+    m: &SynthMesh,
+    path: &Path,
+    what: &str,
+    why: &str,
+    opts: &LoadOptions,
+) -> Result<()> {
     if opts.strict_materials {
         return Err(Error::Material {
             mesh: m.obj.display().to_string(),
             file: path.to_path_buf(),
-            detail: format!("{what} {} not found", path.display()),
+            detail: format!("{what} {} {why}", path.display()),
         });
     }
     crate::io::mesh::warn_material_once(
         &m.obj,
         path,
         &format!(
-            "{}: {what} {} not found; not copied into the dataset",
+            "{}: {what} {} {why}; not copied into the dataset",
             m.obj.display(),
             path.display()
         ),
@@ -195,6 +206,15 @@ fn copy_mesh_files(m: &SynthMesh, dest: &Path, opts: &LoadOptions) -> Result<()>
             for ml in mt.lines() {
                 if let Some(tex) = ml.trim().strip_prefix("map_Kd ") {
                     let rel = join_lexically(mtl_folder, tex.trim());
+                    // A texture that is there but is no regular file (a
+                    // FIFO, a device, a folder) is unusable: the loader
+                    // rendered without it (one warning), so it is not
+                    // copied either (never opened: a FIFO would block).
+                    let src = src_dir.join(&rel);
+                    if std::fs::metadata(&src).is_ok_and(|md| !md.is_file()) {
+                        unusable_copy(m, &src, "texture", "is not a regular file", opts)?;
+                        continue;
+                    }
                     match copy_named(&mp, &rel, src_dir, dest) {
                         Err(e) if not_found(&e) => {
                             missing_copy(m, &src_dir.join(&rel), "texture", opts)?;

@@ -214,6 +214,73 @@ fn run_dump_rss(d: &Path, iterations: usize) -> (i32, i64, u64) {
     (code, kb, bytes)
 }
 
+/// `compare` and `run --replay` read dumps tensor by tensor (issue 13):
+/// their peak memory does not follow the dump's size. Before, `compare` of
+/// a dump with itself held both whole and a copy of each file's bytes while
+/// parsing: 1.04 GB for a 352 MB dump of 300 iterations (14.8 MB after).
+#[cfg(target_os = "linux")]
+#[test]
+fn compare_and_replay_memory_does_not_follow_the_dump_size() {
+    let d = tmp("cmpdump");
+    std::fs::create_dir_all(&d).unwrap();
+    let img = root().join("golden/torch_reference/inputs/demo_observation.png");
+    let chair = root().join("golden/meshes/toy_chair/chair.obj");
+    let base = |extra: &[&str]| -> Vec<String> {
+        let mut a: Vec<String> = [
+            "run",
+            "--image",
+            s(&img),
+            "--mesh",
+            s(&chair),
+            "--box",
+            "188,118,482,533",
+            "--K",
+            "720,720,320,320",
+        ]
+        .iter()
+        .map(|x| x.to_string())
+        .collect();
+        a.extend(extra.iter().map(|x| x.to_string()));
+        a
+    };
+    let mut peaks = Vec::new();
+    for it in ["15", "200"] {
+        let dump = d.join(format!("d{it}.safetensors"));
+        let mut a = base(&[
+            "--profile",
+            "release",
+            "--mesh-points",
+            "mesh-vertices",
+            "--iterations",
+            it,
+            "--oracle-pose",
+            "1,0,0,0,-1,0,0,0,-1,0.05,0,2.2",
+            "--oracle-K",
+            "700,700,320,320",
+        ]);
+        a.extend(["--dump".to_string(), s(&dump).to_string()]);
+        let st = Command::new(EXE).args(&a).output().unwrap();
+        assert!(
+            st.status.success(),
+            "{}",
+            String::from_utf8_lossy(&st.stderr)
+        );
+        let (cc, ck) = peak_rss_kb(&["compare", s(&dump), s(&dump)]);
+        let replay = base(&["--replay", s(&dump)]);
+        let replay: Vec<&str> = replay.iter().map(String::as_str).collect();
+        let (rc, rk) = peak_rss_kb(&replay);
+        assert_eq!((cc, rc), (0, 0), "{it} iterations");
+        let bytes = std::fs::metadata(&dump).unwrap().len();
+        eprintln!("{it} iterations ({bytes} B dump): compare {ck} KiB, replay {rk} KiB");
+        peaks.push((bytes, ck, rk));
+    }
+    let ((b15, c15, r15), (b200, c200, r200)) = (peaks[0], peaks[1]);
+    assert!(b200 > 10 * b15 && b15 > 10_000_000, "{b15} {b200}");
+    assert!(c200 < c15 + 32 * 1024, "compare: {c15} KiB -> {c200} KiB");
+    assert!(r200 < r15 + 32 * 1024, "replay: {r15} KiB -> {r200} KiB");
+    let _ = std::fs::remove_dir_all(&d);
+}
+
 /// `run --dump` streams the dump (issue 13): peak memory does not grow with
 /// the iteration count. Before, the loop kept every iteration's tensors
 /// (about 3 MB each at the images level): 70 MB at 15 iterations, 705 MB

@@ -251,18 +251,68 @@ fn d4_devices_and_fifos_are_not_read() {
         2,
         &["meta.json", "character device"],
     );
-    // ... and applies max_file_bytes to it.
+    // ... and applies max_json_bytes to it.
     let big = d.join("big");
     std::fs::create_dir_all(&big).unwrap();
     std::fs::write(big.join("meta.json"), vec![b' '; 4096]).unwrap();
     expect(
         &fp_env(
             &["eval", "--merge", s(&big), "--out", s(&out)],
-            ("FOCALPOSE_LIMITS", "max_file_bytes=1000"),
+            ("FOCALPOSE_LIMITS", "max_json_bytes=1000"),
         ),
         2,
         &["meta.json", "exceeds the limit"],
     );
+    // Every JSON reader is bounded by max_json_bytes (a parsed value takes
+    // up to ~16x its text), before parsing.
+    let pj = d.join("pj");
+    std::fs::create_dir_all(&pj).unwrap();
+    std::fs::write(pj.join("pix3d.json"), format!("[{}0]", "0,".repeat(2000))).unwrap();
+    std::fs::write(d.join("pred.jsonl"), "{}\n".repeat(1000)).unwrap();
+    for args in [
+        vec!["eval", "--quiet", "--pix3d", s(&pj), "--out", s(&out)],
+        vec![
+            "eval",
+            "--pix3d",
+            s(&pj),
+            "--predictions",
+            s(&d.join("pred.jsonl")),
+            "--out",
+            s(&out),
+        ],
+    ] {
+        let o = fp_env(&args, ("FOCALPOSE_LIMITS", "max_json_bytes=1000"));
+        expect(&o, 2, &["exceeds the limit", "1000"]);
+        assert!(
+            err(&o).contains("pix3d.json") || err(&o).contains("pred.jsonl"),
+            "{}",
+            err(&o)
+        );
+    }
+    // A checkpoint whose storages inflate past max_checkpoint_bytes (a zip
+    // may compress gigabytes of zeros into kilobytes) is refused before the
+    // storage that crosses it is inflated.
+    let ck = root().join("golden/resnet/r50_div16.pth.tar");
+    let o = fp_env(
+        &[
+            "forward",
+            "--weights",
+            s(&ck),
+            "--width-divisor",
+            "16",
+            "--input",
+            s(&root().join("golden/robust/forward_input.safetensors")),
+            "-o",
+            s(&d.join("y.safetensors")),
+        ],
+        ("FOCALPOSE_LIMITS", "max_checkpoint_bytes=100000"),
+    );
+    expect(
+        &o,
+        2,
+        &["total bytes of the checkpoint's storages", "100000"],
+    );
+    assert!(!d.join("y.safetensors").exists());
     assert!(!out.exists());
     let _ = std::fs::remove_dir_all(&d);
 }
@@ -934,8 +984,9 @@ fn matrix_every_file_input_refuses_devices_fifos_and_folders() {
 }
 
 // 4 (matrix). A mesh whose MTL file or texture is a FIFO or a symlink to
-// /dev/zero: refused by name (render and synth); with --texture-fallback a
-// render warns and uses Kd for the texture, never reads it.
+// /dev/zero: refused by name under --strict-materials (render and synth);
+// by default render and synth warn and use Kd for the texture, never read
+// it, and synth does not copy it.
 #[cfg(unix)]
 #[test]
 fn matrix_mtl_and_texture_devices_and_fifos_are_not_read() {
@@ -980,11 +1031,37 @@ fn matrix_mtl_and_texture_devices_and_fifos_are_not_read() {
         let spec = format!("{}:chair", obj.display());
         let out = d.join("ds");
         expect(
-            &fp_deadline(&["synth", "--n", "1", "--mesh", &spec, "--out", s(&out)]),
+            &fp_deadline(&[
+                "synth",
+                "--n",
+                "1",
+                "--mesh",
+                &spec,
+                "--out",
+                s(&out),
+                "--strict-materials",
+            ]),
             2,
             &[what, named],
         );
         assert!(!out.exists());
+        // By default synth renders as the loader does (the texture's Kd)
+        // and does not copy the unusable texture (never opened); an MTL
+        // that cannot be read stays an error.
+        let sy = fp_deadline(&["synth", "--n", "1", "--mesh", &spec, "--out", s(&out)]);
+        if what == "chair.mtl" {
+            expect(&sy, 2, &[what, named]);
+            assert!(!out.exists());
+        } else {
+            expect(&sy, 0, &[what]);
+            let copied = files(&out);
+            assert!(
+                copied.iter().any(|f| f.ends_with("chair.mtl"))
+                    && !copied.iter().any(|f| f.ends_with(what)),
+                "{copied:?}"
+            );
+            std::fs::remove_dir_all(&out).unwrap();
+        }
         // The default fallback covers an unusable texture (one warning
         // naming it; the file is never read), not an MTL that cannot be
         // read.

@@ -70,7 +70,7 @@ impl Dataset {
     }
 }
 
-pub(crate) use crate::io::fs::read_text;
+pub(crate) use crate::io::fs::read_json_text as read_text;
 pub(crate) use crate::io::json::Ctx;
 
 /// `Rz(pi) M` with the exact `Rz(pi) = diag(-1, -1, 1)` (the released code
