@@ -97,11 +97,53 @@ pub fn image(data: &[u8]) -> Result<()> {
 
 /// safetensors reading: [`parse_safetensors_limited`] and the state dict
 /// built from it (the `forward --input` and `--weights` paths).
+///
+/// Also differential: the tensor-by-tensor reader of dumps
+/// ([`crate::io::safetensors::LazyFile`], on a temporary file holding the
+/// same bytes) accepts exactly the files the whole-buffer parser accepts
+/// and reads the same tensors; a disagreement panics (a finding).
 pub fn safetensors(data: &[u8]) -> Result<()> {
     let l = fuzz_limits();
+    lazy_agrees(data, &l);
     let tensors = parse_safetensors_limited(data, "fuzz.safetensors", &l)?;
     StateDict::from_any(tensors, "fuzz.safetensors")?;
     Ok(())
+}
+
+/// The differential check of [`safetensors`].
+fn lazy_agrees(data: &[u8], l: &Limits) {
+    use std::io::Write;
+    let whole = crate::io::safetensors::parse(data, "fuzz.safetensors", l);
+    let Ok(mut f) = tempfile::NamedTempFile::new() else {
+        return;
+    };
+    if f.write_all(data).and_then(|_| f.flush()).is_err() {
+        return;
+    }
+    let lazy = crate::io::safetensors::LazyFile::open(f.path(), u64::MAX, l).and_then(|z| {
+        let names: Vec<String> = z.names().map(str::to_string).collect();
+        let mut out = Vec::with_capacity(names.len());
+        for n in names {
+            if let Some(t) = z.load(&n)? {
+                out.push(t);
+            }
+        }
+        Ok((out, z.metadata().clone()))
+    });
+    match (whole, lazy) {
+        (Ok(p), Ok((tensors, metadata))) => {
+            assert!(
+                p.tensors == tensors && p.metadata == metadata,
+                "LazyFile reads other tensors than parse"
+            );
+        }
+        (Err(_), Err(_)) => {}
+        (w, z) => panic!(
+            "parse and LazyFile disagree: parse {:?}, lazy {:?}",
+            w.map(|p| p.tensors.len()),
+            z.map(|t| t.0.len())
+        ),
+    }
 }
 
 /// The `.pth.tar` checkpoint reader on raw bytes (a zip):
