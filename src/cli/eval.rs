@@ -57,7 +57,7 @@ pub struct EvalArgs {
     /// its preprocessing to 640 x 640, cars 200 x 300: what the released
     /// networks and detector return) and is scored as the released
     /// `run_pose_evaluation.py` scores (docs/spec.md 7).
-    #[arg(long, conflicts_with_all = ["predictor", "net_size", "iterations", "coarse", "refiner", "sigma", "seed", "mesh_points"])]
+    #[arg(long, conflicts_with_all = ["predictor", "net_size", "iterations", "coarse", "refiner", "sigma", "seed", "mesh_points", "focal_propagation"])]
     pub predictions: Option<PathBuf>,
     /// Coarse network weights (with --predictor network; without
     /// --coarse/--refiner it runs the embedded trained networks, issue 16).
@@ -94,6 +94,10 @@ pub struct EvalArgs {
     /// --demo defaults to mesh-vertices).
     #[arg(long, value_enum)]
     pub mesh_points: Option<MeshPointsArg>,
+    /// Focal length across the refiner iterations of a pipeline run
+    /// (default: the profile's; release: coarse-only).
+    #[arg(long, value_enum)]
+    pub focal_propagation: Option<super::run::FocalPropagationArg>,
     /// Refiner iterations (default: the profile's).
     #[arg(long)]
     pub iterations: Option<usize>,
@@ -243,9 +247,17 @@ fn run_config(a: &EvalArgs, kind: DsKind) -> Result<Config> {
     if let Some(n) = a.iterations {
         config.n_refiner = n;
     }
-    if a.predictor == PredictorKind::Network && a.coarse.is_none() && a.net_size.is_none() {
-        // The embedded trained networks run at the size they were trained at.
-        (config.net_h, config.net_w) = crate::pipeline::trained::NET_SIZE;
+    if a.predictor == PredictorKind::Network && a.coarse.is_none() {
+        // The embedded trained networks run in the loop they were trained
+        // for (size, points, focal propagation); explicit flags override.
+        let points = config.mesh_points;
+        config = crate::pipeline::trained::loop_config(config);
+        if a.mesh_points.is_some() {
+            config.mesh_points = points;
+        }
+    }
+    if let Some(f) = a.focal_propagation {
+        config.focal_propagation = f.into();
     }
     if let Some(s) = &a.net_size {
         let (h, w) = super::args::parse_hw("--net-size", s)?;

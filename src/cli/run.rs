@@ -234,6 +234,25 @@ pub enum MeshPointsArg {
     ReleaseTrimesh,
 }
 
+/// `--focal-propagation` values (docs/spec.md 1, `focal_propagation`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum FocalPropagationArg {
+    /// Iteration k+1 crops and renders with iteration k's `K_out` (paper).
+    Propagated,
+    /// Every refiner iteration crops and renders with the coarse `K_out`
+    /// (release).
+    CoarseOnly,
+}
+
+impl From<FocalPropagationArg> for crate::base::config::FocalPropagation {
+    fn from(a: FocalPropagationArg) -> Self {
+        match a {
+            FocalPropagationArg::Propagated => Self::Propagated,
+            FocalPropagationArg::CoarseOnly => Self::CoarseOnly,
+        }
+    }
+}
+
 /// `--dataset` values.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum DatasetArg {
@@ -689,9 +708,8 @@ fn prepare(args: &RunArgs) -> Result<Prepared<'_>> {
                 args.dataset.unwrap_or(DatasetArg::Pix3d).into(),
             );
             if args.trained {
-                // What the embedded networks were trained with.
-                (cfg.net_h, cfg.net_w) = crate::pipeline::trained::NET_SIZE;
-                cfg.mesh_points = crate::base::config::MeshPointsSource::MeshVertices;
+                // The loop the embedded networks were trained for.
+                cfg = crate::pipeline::trained::loop_config(cfg);
             }
             if let Some(m) = args.mesh_points {
                 cfg.mesh_points = match m {

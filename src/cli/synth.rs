@@ -77,11 +77,14 @@ fn training_config(a: &SynthArgs) -> Result<crate::base::config::Config> {
     let (h, w) = super::args::parse_hw("--net-size", &a.net_size)?;
     let l = crate::base::limits::Limits::global();
     crate::base::limits::Limits::check("--net-size pixels", l.max_net_pixels, (h * w) as u64)?;
+    // The loop of the trained networks (its focal propagation matters to
+    // --from-trained-iterates only), at --net-size.
     Ok(crate::base::config::Config {
-        mesh_points: crate::base::config::MeshPointsSource::MeshVertices,
         net_h: h,
         net_w: w,
-        ..crate::base::config::Config::release(crate::base::config::DatasetKind::Pix3d)
+        ..crate::pipeline::trained::loop_config(crate::base::config::Config::release(
+            crate::base::config::DatasetKind::Pix3d,
+        ))
     })
 }
 

@@ -24,6 +24,24 @@ pub const WIDTH_DIVISOR: usize = 4;
 /// Network input size `(H, W)` they were trained at.
 pub const NET_SIZE: (usize, usize) = (120, 160);
 
+/// The loop the trained networks run in (and were trained on, for the
+/// refiner's iterate samples): `base` at [`NET_SIZE`], the mesh's own
+/// vertices as points, and the focal length propagated across the refiner
+/// iterations (`focal_propagation = propagated`: iteration k+1 crops and
+/// renders with iteration k's `K_out`; the released loop's `coarse_only`
+/// renders every refiner iteration at the coarse focal while the depth
+/// moves, which these networks were not trained for: docs/spec.md 1,
+/// golden/train/README.md).
+pub fn loop_config(base: crate::base::config::Config) -> crate::base::config::Config {
+    crate::base::config::Config {
+        net_h: NET_SIZE.0,
+        net_w: NET_SIZE.1,
+        mesh_points: crate::base::config::MeshPointsSource::MeshVertices,
+        focal_propagation: crate::base::config::FocalPropagation::Propagated,
+        ..base
+    }
+}
+
 /// The trained layout: ResNet-18, 1/4 width.
 pub fn layout() -> ResNetConfig {
     ResNetConfig::resnet18().scaled(WIDTH_DIVISOR)

@@ -269,8 +269,7 @@ pub fn network_run(case: &DemoCase, level: DumpLevel) -> Result<RunResult<f32>> 
 /// the profile's 15 refiner iterations.
 pub fn trained_run(case: &DemoCase, level: DumpLevel) -> Result<RunResult<f32>> {
     let (coarse, refiner) = crate::pipeline::trained::networks::<f32>()?;
-    let mut cfg = case.config.clone();
-    (cfg.net_h, cfg.net_w) = crate::pipeline::trained::NET_SIZE;
+    let cfg = crate::pipeline::trained::loop_config(case.config.clone());
     let mut pipe = Pipeline::<f32>::new(
         cfg,
         case.renderer.clone(),
