@@ -46,6 +46,8 @@ COMMITTED = {
     "snowman": "golden/meshes/snowman/snowman.obj",
     "blob": "golden/torch_reference/inputs/blob.obj",
     "toycar": "golden/torch_reference/inputs/toycar.obj",
+    "two_tone": "golden/released/meshes/two_tone/two_tone.obj",
+    "quad_torus": "golden/released/meshes/quad_torus/quad_torus.obj",
 }
 
 

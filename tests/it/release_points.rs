@@ -114,7 +114,14 @@ fn vertex_arrays_equal_trimesh_bit_for_bit() {
         ok >= 40 && values > 20_000 && rejected >= 3,
         "{ok} meshes, {values} values, {rejected} rejected"
     );
-    for m in ["toy_chair", "snowman", "blob", "toycar"] {
+    for m in [
+        "toy_chair",
+        "snowman",
+        "blob",
+        "toycar",
+        "two_tone",
+        "quad_torus",
+    ] {
         assert_eq!(idx["meshes"][m]["outcome"], "ok", "{m}");
     }
 }
@@ -207,8 +214,9 @@ fn sample_points_and_batched_padding_match_the_release() {
         );
         checked += 1;
     }
-    // blob and toycar alone (>= 2000 points), then the two databases.
-    assert_eq!(checked, 4, "{checked}");
+    // blob, toycar, two_tone and quad_torus alone (>= 2000 points), then
+    // the two databases.
+    assert_eq!(checked, 6, "{checked}");
 }
 
 #[test]
