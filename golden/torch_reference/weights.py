@@ -219,10 +219,26 @@ def demo_heads(sd):
     return sd
 
 
+def visible_heads(sd):
+    """The released-predictor cases' transform (golden/released/predictor.py):
+    :func:`temper_heads` with the focal head's generated weights kept as
+    they are (scale 1, so its update is eight times the tempered one: about
+    1 % of the focal length per iteration instead of 0.1 %); the pose head
+    x ``HEAD_SCALE`` and both biases the identity update as there."""
+    sd = dict(sd)
+    focal = sd["focal_length_fc.weight"]
+    sd = temper_heads(sd)
+    sd["focal_length_fc.weight"] = focal
+    return sd
+
+
 def transform_heads(sd, kind="tempered"):
-    """``"tempered"`` (:func:`temper_heads`) or ``"demo"`` (:func:`demo_heads`)."""
+    """``"tempered"`` (:func:`temper_heads`), ``"visible"``
+    (:func:`visible_heads`) or ``"demo"`` (:func:`demo_heads`)."""
     if kind == "demo":
         return demo_heads(sd)
+    if kind == "visible":
+        return visible_heads(sd)
     if kind == "tempered":
         return temper_heads(sd)
     raise ValueError(f"unknown weights transform {kind!r}")

@@ -24,6 +24,7 @@ mod preprocess_release;
 mod readme;
 mod release_points;
 mod released_eval;
+mod released_predictor;
 mod render_bvh;
 mod render_cli;
 mod render_errors;
