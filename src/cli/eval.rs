@@ -94,6 +94,16 @@ pub struct EvalArgs {
     /// --demo defaults to mesh-vertices).
     #[arg(long, value_enum)]
     pub mesh_points: Option<MeshPointsArg>,
+    /// The release's mesh database, named explicitly (as `run --mesh-db`):
+    /// a folder (its `.obj` files, recursively, sorted by path) or a text
+    /// file listing OBJ paths in database order (one per line, relative to
+    /// the file). One database for every image; each image's mesh must be in
+    /// it. Only where release-trimesh points are used: a release-profile
+    /// pipeline run, or `--predictions` with `--profile release`. Default:
+    /// each class's database (Pix3D: the class's model folders; cars: the
+    /// `--meshes` folder).
+    #[arg(long, value_name = "DIR|LIST", conflicts_with = "merge")]
+    pub mesh_db: Option<PathBuf>,
     /// Refiner iterations (default: the profile's).
     #[arg(long)]
     pub iterations: Option<usize>,
@@ -296,6 +306,7 @@ fn inputs(a: &EvalArgs) -> Vec<&std::path::Path> {
         &a.predictions,
         &a.coarse,
         &a.refiner,
+        &a.mesh_db,
     ]
     .into_iter()
     .flatten()
@@ -306,6 +317,16 @@ fn inputs(a: &EvalArgs) -> Vec<&std::path::Path> {
     v
 }
 
+/// Whether the run uses the release's mesh points (the padded
+/// `MeshDataBase` points): a pipeline run with release-trimesh points, or
+/// predictions scored by the release.
+fn uses_release_points(a: &EvalArgs, kind: DsKind) -> Result<bool> {
+    Ok(match &a.predictions {
+        Some(_) => !matches!(a.profile.unwrap_or(ProfileArg::Paper), ProfileArg::Paper),
+        None => run_config(a, kind)?.mesh_points == MeshPointsSource::ReleaseTrimesh,
+    })
+}
+
 /// Checks of the arguments before anything is read or written.
 fn check_args(a: &EvalArgs) -> Result<Option<(usize, usize)>> {
     if a.predictions.is_none() && a.merge.is_empty() {
@@ -314,7 +335,47 @@ fn check_args(a: &EvalArgs) -> Result<Option<(usize, usize)>> {
     if let Some(p) = &a.predictions {
         crate::io::fs::check_input_file("--predictions", p)?;
     }
+    if let Some(d) = &a.mesh_db {
+        if !uses_release_points(a, DsKind::Pix3d)? {
+            return Err(Error::invalid(
+                "--mesh-db",
+                "names the release's mesh database, which only release-trimesh points use (a \
+                 release-profile pipeline run, or --predictions with --profile release); this run \
+                 uses the meshes' vertex lists",
+            ));
+        }
+        crate::pipeline::mesh_database(d)?;
+    }
     a.shard.as_deref().map(parse_shard).transpose()
+}
+
+/// The release's padded mesh points of the samples: the `--mesh-db`
+/// database (its meshes' materials checked under `--strict-materials`, as
+/// `run` checks them), else each class's database.
+fn release_points(
+    a: &EvalArgs,
+    ds: &Dataset,
+    loc: &MeshLocator,
+    opts: &crate::io::mesh::LoadOptions,
+) -> Result<ReleasePoints> {
+    match &a.mesh_db {
+        None => Ok(ReleasePoints::for_samples(&ds.root, &ds.samples, loc)),
+        Some(d) => {
+            let paths = crate::pipeline::mesh_database(d)?;
+            if opts.strict_materials {
+                for p in &paths {
+                    crate::io::mesh::Mesh::check_materials(p, opts)?;
+                }
+            }
+            Ok(ReleasePoints::for_database(
+                &ds.root,
+                &ds.samples,
+                loc,
+                &d.display().to_string(),
+                &paths,
+            ))
+        }
+    }
 }
 
 /// Run `focalpose eval`.
@@ -350,11 +411,7 @@ pub fn run(a: EvalArgs) -> Result<i32> {
                 }
                 ProfileArg::Release | ProfileArg::ReleaseSingleImage => {
                     let mut meshes = MeshDb::new(Default::default());
-                    meshes.set_release_points(ReleasePoints::for_samples(
-                        &ds.root,
-                        &ds.samples,
-                        &loc,
-                    ));
+                    meshes.set_release_points(release_points(&a, &ds, &loc, &opts)?);
                     let scoring = Scoring::release(kind);
                     score_predictions_with(&ds, &preds, &meshes, scoring, shard, !a.quiet)?
                 }
@@ -362,8 +419,8 @@ pub fn run(a: EvalArgs) -> Result<i32> {
         }
         None => {
             let mut meshes = MeshDb::for_samples(&ds.root, &ds.samples, &loc, &opts)?;
-            if run_config(&a, kind)?.mesh_points == MeshPointsSource::ReleaseTrimesh {
-                meshes.set_release_points(ReleasePoints::for_samples(&ds.root, &ds.samples, &loc));
+            if uses_release_points(&a, kind)? {
+                meshes.set_release_points(release_points(&a, &ds, &loc, &opts)?);
             }
             run_pipeline(&a, &ds, &meshes, kind, shard)?
         }

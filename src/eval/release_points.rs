@@ -22,6 +22,10 @@
 //!   `<id>.obj` and `<id>/model.obj` of the folder, one database for all
 //!   classes (the released cars database), ordered by id.
 //!
+//! - Named explicitly (`eval --mesh-db DIR|LIST`,
+//!   [`ReleasePoints::for_database`]): one database for every image, in
+//!   the folder's sorted or the list's order, as `run --mesh-db` takes it.
+//!
 //! A class whose database has a mesh that cannot be read fails for all its
 //! images (the released code stops there), with that mesh's error.
 
@@ -223,6 +227,78 @@ impl ReleasePoints {
                 }
             }
         }
+        out
+    }
+
+    /// One database named explicitly (`eval --mesh-db`, the OBJ files of
+    /// [`crate::pipeline::mesh_database`] in that order) for every sample:
+    /// each mesh of the database is padded as `batched()` pads it, and a
+    /// sample's mesh (its `locator` path under `root`) is found in it by
+    /// file (the same file under another spelling counts). A database entry
+    /// no sample uses is labelled by its path; a sample whose mesh is not in
+    /// the database fails with an error naming both.
+    pub fn for_database(
+        root: &Path,
+        samples: &[Sample],
+        locator: &MeshLocator,
+        name: &str,
+        paths: &[PathBuf],
+    ) -> ReleasePoints {
+        let key = |p: &Path| p.canonicalize().unwrap_or_else(|_| p.to_path_buf());
+        let mut entry_of: HashMap<PathBuf, usize> = HashMap::new();
+        for (i, p) in paths.iter().enumerate() {
+            entry_of.entry(key(p)).or_insert(i);
+        }
+        // Each distinct sample mesh id: its database entry, or none.
+        let mut ids_of: Vec<Vec<String>> = vec![Vec::new(); paths.len()];
+        let mut missing: Vec<(String, PathBuf)> = Vec::new();
+        let mut seen: HashMap<&str, ()> = HashMap::new();
+        for s in samples {
+            if seen.insert(s.mesh_id.as_str(), ()).is_some() {
+                continue;
+            }
+            let p = locator.path(root, s);
+            match entry_of.get(&key(&p)) {
+                Some(&i) => ids_of[i].push(s.mesh_id.clone()),
+                None => missing.push((s.mesh_id.clone(), p)),
+            }
+        }
+        let db = ReleaseDatabase {
+            name: name.to_string(),
+            meshes: paths
+                .iter()
+                .zip(&ids_of)
+                .map(|(p, ids)| {
+                    let label = ids
+                        .first()
+                        .cloned()
+                        .unwrap_or_else(|| p.display().to_string());
+                    (label, p.clone())
+                })
+                .collect(),
+        };
+        let mut out = ReleasePoints::default();
+        out.insert_database(&db);
+        // Further ids of the same file share its points.
+        for ((label, _), ids) in db.meshes.iter().zip(&ids_of) {
+            let padded = out.padded(label);
+            for id in ids.iter().skip(1) {
+                out.padded.insert(id.clone(), padded.clone());
+            }
+        }
+        for (id, p) in missing {
+            out.padded.insert(
+                id.clone(),
+                Err(Arc::new(Error::invalid(
+                    "--mesh-db",
+                    format!(
+                        "the mesh database {name} does not contain mesh {id} ({})",
+                        p.display()
+                    ),
+                ))),
+            );
+        }
+        out.databases.push(db);
         out
     }
 

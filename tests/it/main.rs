@@ -12,6 +12,7 @@ mod dataset_readers;
 mod dataset_synth;
 mod eval_demo;
 mod eval_golden;
+mod eval_mesh_db;
 mod foundation_golden;
 mod foundation_props;
 mod fuzz_corpus_replay;

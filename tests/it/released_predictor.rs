@@ -81,11 +81,14 @@ fn visible_weights(seed: u64, path: &Path) {
 
 /// The coarse and refiner weight files of the spec (written once per test
 /// process).
-fn weights() -> &'static (PathBuf, PathBuf) {
+pub(crate) fn weights() -> &'static (PathBuf, PathBuf) {
     static W: OnceLock<(PathBuf, PathBuf)> = OnceLock::new();
     W.get_or_init(|| {
         let s = spec();
-        assert_eq!(s["weights"], "visible", "the Rust side implements `visible`");
+        assert_eq!(
+            s["weights"], "visible",
+            "the Rust side implements `visible`"
+        );
         let d = std::env::temp_dir().join(format!("focalpose-released-{}", std::process::id()));
         std::fs::create_dir_all(&d).unwrap();
         let mut out = Vec::new();
@@ -124,7 +127,12 @@ fn fresh_run(c: &Value, n_refiner: u64) -> Dump {
         .arg("--mesh")
         .arg(r("mesh"))
         .args(["--box", &join(&c["box"]), "--K", &join(&c["K"])])
-        .args(["--profile", "release", "--dataset", c["dataset"].as_str().unwrap()])
+        .args([
+            "--profile",
+            "release",
+            "--dataset",
+            c["dataset"].as_str().unwrap(),
+        ])
         .args(["--iterations", &n_refiner.to_string()])
         .arg("--coarse")
         .arg(coarse)
@@ -209,12 +217,17 @@ fn check(name: &str) {
         let released = Dump::read(&golden(&format!(
             "predictor/dumps/released_{name}_n{n}.safetensors"
         )))
-        .unwrap_or_else(|e| panic!("missing released dump ({e}): run golden/released/predictor.py"));
+        .unwrap_or_else(|e| {
+            panic!("missing released dump ({e}): run golden/released/predictor.py")
+        });
         assert_eq!(
             released.meta.get("producer").and_then(Value::as_str),
             Some("golden/released/predictor.py")
         );
-        assert_eq!(released.meta.get("n_refiner").and_then(Value::as_u64), Some(n));
+        assert_eq!(
+            released.meta.get("n_refiner").and_then(Value::as_u64),
+            Some(n)
+        );
         let fresh = fresh_run(&c, n);
         // The hook records no projected points; the committed dumps keep the
         // images of the first iteration of the smaller count only.
@@ -242,7 +255,11 @@ fn check(name: &str) {
             "{name}: every released tensor compared"
         );
         // points 2 + init 2 + 11 per iteration + final 2 (+ crop, render)
-        assert!(r.tensors.len() >= 6 + 11 * iters, "{name}: {}", r.tensors.len());
+        assert!(
+            r.tensors.len() >= 6 + 11 * iters,
+            "{name}: {}",
+            r.tensors.len()
+        );
         let with_images = n == *counts.iter().min().unwrap();
         for img in ["iter01/crop", "iter01/render"] {
             assert_eq!(
@@ -288,11 +305,7 @@ fn check(name: &str) {
                 100.0 * df
             );
         }
-        let worst = r
-            .tensors
-            .iter()
-            .map(|t| t.max_rel)
-            .fold(0.0f64, f64::max);
+        let worst = r.tensors.iter().map(|t| t.max_rel).fold(0.0f64, f64::max);
         lines.push(format!(
             "{name} n_refiner={n}: pass, {}/{} bitwise (worst rel {worst:.2e}): {}",
             bitwise.len(),
@@ -314,7 +327,9 @@ fn every_case_is_recorded_and_passed() {
         .map(|c| c["name"].as_str().unwrap())
         .collect();
     assert_eq!(names, ["chair", "two_tone", "quad_torus", "cars_toycar"]);
-    assert!(summary["release_commit"].as_str().is_some_and(|c| c.len() == 40));
+    assert!(summary["release_commit"]
+        .as_str()
+        .is_some_and(|c| c.len() == 40));
     assert_eq!(summary["versions"]["trimesh"], "3.5.16");
     for n in names {
         for (k, d) in summary["cases"][n]["dumps"].as_object().unwrap() {
