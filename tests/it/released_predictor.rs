@@ -18,6 +18,10 @@
 //!   roi_align crop) is bit for bit the released values, as recorded in
 //!   golden/released/predictor.json; the full list of bitwise tensors is
 //!   printed per case;
+//! - the fresh run's points are bit for bit those of golden/release_points
+//!   (trimesh 3.5.16 run by its own generator): `two_tone` (2462 release
+//!   vertices), `quad_torus` (2303) and the toycar (2522) alone, the chair
+//!   (1923) padded in the `batched_pair` database;
 //! - the weights move the pose visibly: every iteration of the released
 //!   dump rotates by more than half a degree and changes the focal length
 //!   by more than 0.3 %.
@@ -186,6 +190,57 @@ fn motion(d: &Dump) -> Vec<(f64, f64)> {
     out
 }
 
+/// The trimesh 3.5.16 points of golden/release_points (generate.py, run
+/// apart from the released predictor) for a case: `(init, crop)` widened
+/// from float32, and the release vertex count of the case's mesh. A mesh
+/// alone is its own entry; the chair's database (chair, toycar) is the
+/// golden's `batched_pair`.
+fn release_points_golden(c: &Value) -> (Vec<f64>, Vec<f64>, u64) {
+    let dir = root().join("golden/release_points");
+    let idx: Value =
+        serde_json::from_slice(&std::fs::read(dir.join("index.json")).expect("golden index.json"))
+            .unwrap();
+    let blob = std::fs::read(dir.join("release_points.safetensors")).expect("golden points");
+    let st = safetensors::SafeTensors::deserialize(&blob).unwrap();
+    let f32s = |k: &str, take: usize| -> Vec<f64> {
+        let t = st.tensor(k).unwrap_or_else(|_| panic!("golden tensor {k}"));
+        let v: Vec<f64> = t
+            .data()
+            .chunks_exact(4)
+            .map(|b| f32::from_le_bytes(b.try_into().unwrap()) as f64)
+            .collect();
+        v[..take.min(v.len())].to_vec()
+    };
+    let mesh = c["mesh"].as_str().unwrap();
+    let (name, entry) = idx["meshes"]
+        .as_object()
+        .unwrap()
+        .iter()
+        .find(|(_, e)| e["path"] == mesh)
+        .unwrap_or_else(|| panic!("{mesh} is not in golden/release_points"));
+    let count = entry["vertex_count"].as_u64().unwrap();
+    if c.get("mesh_db").is_none() {
+        return (
+            f32s(&format!("{name}.vertices_f32"), usize::MAX),
+            f32s(&format!("{name}.sample_points_f32"), usize::MAX),
+            count,
+        );
+    }
+    let pair = &idx["batched"]["pair"];
+    assert_eq!(
+        pair["meshes"],
+        serde_json::json!(["toy_chair", "toycar"]),
+        "the chair case's database is the golden's batched_pair"
+    );
+    assert_eq!(pair["meshes"][0].as_str(), Some(name.as_str()));
+    let n_pad = pair["n_pad"].as_u64().unwrap() as usize;
+    (
+        f32s("batched_pair.points_f32", 3 * n_pad),
+        f32s("batched_pair.sample_points_f32", 3 * 2000),
+        count,
+    )
+}
+
 /// The names the first iteration computes before the network.
 const PRE_NETWORK: [&str; 9] = [
     "points/init",
@@ -229,6 +284,27 @@ fn check(name: &str) {
             Some(n)
         );
         let fresh = fresh_run(&c, n);
+        // The points of the fresh run are trimesh's own (the release_points
+        // golden, a second, separate run of the released loader), bit for
+        // bit; every mesh alone has at least the released 2000 points.
+        let (init, crop, count) = release_points_golden(&c);
+        let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        for (tname, want) in [("points/init", &init), ("points/crop", &crop)] {
+            let got = fresh.get_f64(tname).expect("fresh points");
+            assert_eq!(got.len(), want.len(), "{name}: {tname}");
+            assert!(
+                bits(&got) == bits(want),
+                "{name}: {tname} differs from trimesh"
+            );
+        }
+        assert_eq!(crop.len(), 3 * 2000);
+        if c.get("mesh_db").is_none() {
+            assert!(count >= 2000, "{name}: {count} release vertices");
+            assert_eq!(init.len() as u64, 3 * count);
+        } else {
+            assert!(count < 2000, "{name}: the padded case");
+            assert!(init.len() as u64 > 3 * count);
+        }
         // The hook records no projected points; the committed dumps keep the
         // images of the first iteration of the smaller count only.
         let allowed = [
