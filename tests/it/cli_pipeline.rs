@@ -57,7 +57,19 @@ fn run_args(obs: &Path) -> Vec<String> {
 }
 
 fn out(cmd: &mut Command) -> (i32, String, String) {
-    let o = cmd.output().unwrap();
+    // A freshly copied executable (the demo test's) can be busy for a
+    // moment: another test's child forked while the copy's write handle was
+    // open holds it until that child execs (ETXTBSY). Retry briefly.
+    let mut tries = 0;
+    let o = loop {
+        match cmd.output() {
+            Err(e) if e.kind() == std::io::ErrorKind::ExecutableFileBusy && tries < 100 => {
+                tries += 1;
+                std::thread::sleep(std::time::Duration::from_millis(20));
+            }
+            r => break r.unwrap(),
+        }
+    };
     (
         o.status.code().unwrap_or(-1),
         String::from_utf8_lossy(&o.stdout).into_owned(),
