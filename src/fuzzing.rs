@@ -132,8 +132,21 @@ fn lazy_agrees(data: &[u8], l: &Limits) {
     });
     match (whole, lazy) {
         (Ok(p), Ok((tensors, metadata))) => {
+            // Bit for bit (NaN != NaN under PartialEq).
+            let bits = |t: &[crate::io::safetensors::NamedTensor]| -> Vec<_> {
+                t.iter()
+                    .map(|x| {
+                        (
+                            x.name.clone(),
+                            x.shape.clone(),
+                            x.data.dtype_name(),
+                            x.data.to_le_bytes(),
+                        )
+                    })
+                    .collect()
+            };
             assert!(
-                p.tensors == tensors && p.metadata == metadata,
+                bits(&p.tensors) == bits(&tensors) && p.metadata == metadata,
                 "LazyFile reads other tensors than parse"
             );
         }
