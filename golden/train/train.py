@@ -15,6 +15,7 @@ loss with `mean_point_l1`, x-y term with the crop K of the GT focal, plus
 alpha (beta L_H + L_DR), per sample, mean over the batch), in float64.
 
 Deterministic for a given seed and thread count (torch's CPU kernels);
+`--init W.safetensors` starts from trained weights (a further round);
 resumable: `--resume` continues from OUT/state.pt (model, optimizer, step,
 RNG state), saved every `--save-every` steps. Losses are logged to
 OUT/log.txt. The result, OUT/weights.safetensors (float32, eval-mode
@@ -162,6 +163,9 @@ def main():
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--save-every", type=int, default=250)
     ap.add_argument("--resume", action="store_true")
+    ap.add_argument("--init", help="start from these weights (a safetensors file train.py or export.py "
+                    "wrote: parameters and BatchNorm statistics) with a fresh optimizer and schedule; "
+                    "ignored when --resume finds OUT/state.pt")
     a = ap.parse_args()
     torch.set_num_threads(a.threads)
     os.makedirs(a.out, exist_ok=True)
@@ -177,6 +181,11 @@ def main():
     opt = torch.optim.AdamW(model.parameters(), lr=a.lr, weight_decay=1e-4)
     step = 0
     state_path = os.path.join(a.out, "state.pt")
+    if a.init and not (a.resume and os.path.exists(state_path)):
+        from safetensors.torch import load_file as load_torch
+        init = load_torch(a.init)
+        missing, unexpected = model.load_state_dict(init, strict=False)
+        assert not unexpected and all(k.endswith("num_batches_tracked") for k in missing), (missing, unexpected)
     if a.resume and os.path.exists(state_path):
         st = torch.load(state_path, weights_only=False)
         model.load_state_dict(st["model"])
