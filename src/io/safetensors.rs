@@ -204,10 +204,14 @@ pub struct LazyFile {
     file: std::fs::File,
     origin: String,
     data_start: u64,
-    /// `(name, dtype, shape, byte range in the data section)`, sorted by name.
-    entries: Vec<(String, Dtype, Vec<usize>, (usize, usize))>,
+    /// Sorted by name.
+    entries: Vec<LazyEntry>,
     metadata: Option<HashMap<String, String>>,
 }
+
+/// One tensor of a [`LazyFile`]: `(name, dtype, shape, byte range in the
+/// data section)`.
+type LazyEntry = (String, Dtype, Vec<usize>, (usize, usize));
 
 impl LazyFile {
     /// Open `path`: a regular file of at most `max_bytes` bytes (checked
