@@ -811,6 +811,18 @@ pub fn read_torch_zip_limited(
         })?;
         if !storages.contains_key(&t.key) {
             let entry = format!("{prefix}data/{}", t.key);
+            // A storage whose declared size is not its entry's is a format
+            // error whatever the total (the more precise message).
+            let size = zip
+                .by_name(&entry)
+                .map_err(|e| Error::format(origin, format!("zip entry {entry}: {e}")))?
+                .size();
+            if size != nbytes {
+                return Err(Error::format(
+                    origin,
+                    format!("zip entry {entry} has {size} bytes, its tensor declares {nbytes}"),
+                ));
+            }
             inflated = inflated.saturating_add(nbytes);
             Limits::check(
                 format!("{origin}: total bytes of the checkpoint's storages"),
