@@ -112,8 +112,7 @@ def rust_run(binp, c, f64):
     cmd = [binp, "run", "--image", os.path.join(ROOT, c["image"]), "--mesh", os.path.join(ROOT, c["mesh"]),
            "--box", ",".join(repr(float(x)) for x in c["box"]),
            "--K", ",".join(repr(float(x)) for x in c["K"]),
-           "--profile", c["profile"], "--dataset", c["dataset"],
-           "--iterations", str(c["iterations"] if f64 else c.get("iterations_f32", c["iterations"])),
+           "--profile", c["profile"], "--dataset", c["dataset"], "--iterations", str(c["iterations"]),
            "--dump", out, "--dump-level", "full", "--force"]
     if c.get("weights") == "trained":
         # the embedded trained networks (golden/train), at their input size

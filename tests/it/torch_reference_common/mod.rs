@@ -90,19 +90,6 @@ pub fn tempered_weights(cfg: &ResNetConfig, seed: u64) -> StateDict {
     sd
 }
 
-/// The refiner iterations of case `c`: `iterations`, or for float32
-/// `iterations_f32` where the case has one (a trajectory along which the
-/// float32 rounding differences of two correct implementations grow past
-/// the geometry tolerance: golden/torch_reference/README.md).
-pub fn case_iterations(c: &Value, f32: bool) -> usize {
-    let n = if f32 && !c["iterations_f32"].is_null() {
-        &c["iterations_f32"]
-    } else {
-        &c["iterations"]
-    };
-    n.as_u64().expect("case iterations") as usize
-}
-
 /// Run case `c` in the Rust pipeline with scalar `T` (what `focalpose run
 /// --dump-level LEVEL` writes, without the CLI's extra metadata). Weights:
 /// `tempered_weights`, or the demo's `demo_weights` for `"weights": "demo"`.
@@ -118,7 +105,7 @@ pub fn run_case<T: Real + IntoDumpData>(c: &Value, level: DumpLevel) -> Dump {
     let mut cfg = Config::new(profile, dataset);
     // The torch references take the mesh's vertex list (tobj order).
     cfg.mesh_points = focalpose::config::MeshPointsSource::MeshVertices;
-    cfg.n_refiner = case_iterations(c, std::mem::size_of::<T>() == 4);
+    cfg.n_refiner = c["iterations"].as_u64().unwrap() as usize;
     // The embedded trained networks (issue 16) run in their own loop
     // (`run --trained`: training size, mesh vertices, focal propagated).
     let trained = c["weights"].as_str() == Some("trained");
