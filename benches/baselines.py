@@ -80,7 +80,10 @@ def interleaved(a, d, sess, xn, sd, gflop, h, w):
     ipath = os.path.join(d, "x.safetensors")
     save_file({"input": xn}, ipath)
     env = dict(os.environ, RAYON_NUM_THREADS=str(a.threads))
-    cmd = [a.binary, "forward", "--weights", wpath, "--input", ipath, "-o", os.path.join(d, "y.safetensors")]
+    # --force: every run replaces the previous run's output (forward refuses
+    # to overwrite without it)
+    cmd = [a.binary, "forward", "--weights", wpath, "--input", ipath, "-o", os.path.join(d, "y.safetensors"),
+           "--force"]
     name = sess.get_inputs()[0].name
     runs = {"onnxruntime": [], "focalpose f32": [], "focalpose f64": []}
     for _ in range(a.rounds):
@@ -175,7 +178,7 @@ def main():
         env = dict(os.environ, RAYON_NUM_THREADS=str(a.threads))
         if os.path.exists(a.binary):
             cmd = [a.binary, "forward", "--weights", wpath, "--input", ipath, "-o",
-                   os.path.join(d, "y.safetensors")]
+                   os.path.join(d, "y.safetensors"), "--force"]
             p = subprocess.run(cmd + ["--repeat", str(a.repeat)], env=env, capture_output=True, text=True)
             line = [l for l in p.stderr.splitlines() if l.startswith("forward_ms")]
             if line:
