@@ -63,6 +63,27 @@ pub fn read_file_bounded(path: &Path) -> Result<Vec<u8>> {
 /// from the metadata before reading and again while reading) and anything
 /// that is not a regular file (after following symlinks).
 pub fn read_file_bounded_by(path: &Path, limit: u64) -> Result<Vec<u8>> {
+    let (f, len) = open_regular_bounded(path, limit)?;
+    let too_big = |got: u64| Error::Limit {
+        what: format!("file size of {}", path.display()),
+        limit,
+        got,
+    };
+    let mut buf = Vec::with_capacity(len as usize);
+    f.take(limit.saturating_add(1))
+        .read_to_end(&mut buf)
+        .map_err(|e| Error::io(path, e))?;
+    if buf.len() as u64 > limit {
+        return Err(too_big(buf.len() as u64));
+    }
+    Ok(buf)
+}
+
+/// Open a regular file (after following symlinks) of at most `limit`
+/// bytes, both checked from its metadata before anything is read; returns
+/// the file and its size. Anything else (a directory, a FIFO, a device) is
+/// refused naming what it is.
+pub fn open_regular_bounded(path: &Path, limit: u64) -> Result<(std::fs::File, u64)> {
     let meta = std::fs::metadata(path).map_err(|e| Error::io(path, e))?;
     if !meta.file_type().is_file() {
         return Err(Error::invalid(
@@ -74,23 +95,15 @@ pub fn read_file_bounded_by(path: &Path, limit: u64) -> Result<Vec<u8>> {
             ),
         ));
     }
-    let too_big = |got: u64| Error::Limit {
-        what: format!("file size of {}", path.display()),
-        limit,
-        got,
-    };
     if meta.len() > limit {
-        return Err(too_big(meta.len()));
+        return Err(Error::Limit {
+            what: format!("file size of {}", path.display()),
+            limit,
+            got: meta.len(),
+        });
     }
     let f = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
-    let mut buf = Vec::with_capacity(meta.len() as usize);
-    f.take(limit.saturating_add(1))
-        .read_to_end(&mut buf)
-        .map_err(|e| Error::io(path, e))?;
-    if buf.len() as u64 > limit {
-        return Err(too_big(buf.len() as u64));
-    }
-    Ok(buf)
+    Ok((f, meta.len()))
 }
 
 /// [`read_file_bounded_by`] decoded as UTF-8 text (an error names the file).

@@ -169,16 +169,7 @@ pub fn parse(bytes: &[u8], origin: &str, limits: &Limits) -> Result<Parsed> {
         let v = st
             .tensor(&name)
             .map_err(|e| Error::format(origin, format!("tensor {name}: {e}")))?;
-        let numel = v
-            .shape()
-            .iter()
-            .try_fold(1u64, |a, &d| a.checked_mul(d as u64))
-            .unwrap_or(u64::MAX);
-        Limits::check(
-            format!("{origin}: elements of tensor {name}"),
-            limits.max_tensor_elements,
-            numel,
-        )?;
+        check_elements(v.shape(), origin, &name, limits)?;
         let data = Data::from_view(&v, origin, &name)?;
         tensors.push(NamedTensor {
             shape: v.shape().to_vec(),
@@ -190,6 +181,20 @@ pub fn parse(bytes: &[u8], origin: &str, limits: &Limits) -> Result<Parsed> {
         tensors,
         metadata: header.metadata().clone(),
     })
+}
+
+/// Refuse a tensor of `shape` with more than `max_tensor_elements` elements
+/// (an overflowing product counts as too many), from the header alone.
+fn check_elements(shape: &[usize], origin: &str, name: &str, limits: &Limits) -> Result<()> {
+    let numel = shape
+        .iter()
+        .try_fold(1u64, |a, &d| a.checked_mul(d as u64))
+        .unwrap_or(u64::MAX);
+    Limits::check(
+        format!("{origin}: elements of tensor {name}"),
+        limits.max_tensor_elements,
+        numel,
+    )
 }
 
 /// A safetensors file read tensor by tensor (dumps given to `compare` and
@@ -218,24 +223,7 @@ impl LazyFile {
     /// from its metadata, before reading), its header read and validated.
     pub fn open(path: &std::path::Path, max_bytes: u64, limits: &Limits) -> Result<Self> {
         let origin = path.display().to_string();
-        let meta = std::fs::metadata(path).map_err(|e| Error::io(path, e))?;
-        if !meta.file_type().is_file() {
-            return Err(Error::invalid(
-                "input file",
-                format!(
-                    "{origin} is {}, not a regular file",
-                    crate::io::fs::kind_name(&meta.file_type())
-                ),
-            ));
-        }
-        if meta.len() > max_bytes {
-            return Err(Error::Limit {
-                what: format!("file size of {origin}"),
-                limit: max_bytes,
-                got: meta.len(),
-            });
-        }
-        let file = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
+        let (file, len) = crate::io::fs::open_regular_bounded(path, max_bytes)?;
         let invalid = |e: String, head: &[u8]| {
             let hint = if head.starts_with(b"PK\x03\x04") {
                 " (this is a zip archive: a torch.save checkpoint is read as .pth/.pth.tar weights)"
@@ -244,7 +232,6 @@ impl LazyFile {
             };
             Error::format(&origin, format!("not a valid safetensors file: {e}{hint}"))
         };
-        let len = meta.len();
         let mut head = [0u8; 8];
         if len < 8 {
             return Err(invalid("header too small".into(), &[]));
@@ -268,16 +255,7 @@ impl LazyFile {
         }
         let mut entries = Vec::new();
         for (name, info) in md.tensors() {
-            let numel = info
-                .shape
-                .iter()
-                .try_fold(1u64, |a, &d| a.checked_mul(d as u64))
-                .unwrap_or(u64::MAX);
-            Limits::check(
-                format!("{origin}: elements of tensor {name}"),
-                limits.max_tensor_elements,
-                numel,
-            )?;
+            check_elements(&info.shape, &origin, &name, limits)?;
             if !matches!(
                 info.dtype,
                 Dtype::F32 | Dtype::F64 | Dtype::U8 | Dtype::U32 | Dtype::I64
