@@ -11,6 +11,12 @@ Usage (repository root, after `cargo build --release`):
 Prints one line per runtime: min / median ms, GFLOP/s, and the ratio to
 onnxruntime. With --rounds, onnxruntime and the Rust CLI (f32, f64) are
 interleaved round by round (fairer on a shared machine) and torch is skipped.
+
+Renderer (issue 14): `--render` times `focalpose render --repeat` on the
+bench's 100k-triangle textured UV sphere (benches/render.rs, written here as
+OBJ + MTL + PNG) at 320x240, 1 and 2 threads, interleaved with PyBullet's CPU
+TinyRenderer (one thread) on the same mesh and view:
+  /work/venv/py/bin/python benches/baselines.py --render --rounds 10 --repeat 5
 """
 import argparse
 import os
@@ -102,6 +108,95 @@ def interleaved(a, d, sess, xn, sd, gflop, h, w):
     print(f"f64 / f32: min {f64[0] / f32[0]:.2f} median {f64[1] / f32[1]:.2f}")
 
 
+def sphere_obj(d, seg=316):
+    """The textured UV sphere of benches/render.rs (`textured_sphere(seg)`),
+    as OBJ + MTL + PNG in `d`; returns the OBJ path and the triangle count."""
+    from PIL import Image
+    stacks = seg // 2
+    lines = ["mtllib sphere.mtl", "usemtl tex"]
+    for j in range(stacks + 1):
+        th = np.pi * j / stacks
+        for i in range(seg + 1):
+            ph = 2.0 * np.pi * i / seg
+            xyz = (0.3 * np.sin(th) * np.cos(ph), 0.3 * np.cos(th), 0.3 * np.sin(th) * np.sin(ph))
+            lines.append("v " + " ".join(repr(float(v)) for v in xyz))
+    for j in range(stacks + 1):
+        for i in range(seg + 1):
+            lines.append(f"vt {i / seg!r} {1.0 - j / stacks!r}")
+    n = 0
+    for j in range(stacks):
+        for i in range(seg):
+            a = j * (seg + 1) + i + 1
+            b, c, e = a + 1, a + seg + 2, a + seg + 1
+            lines.append(f"f {a}/{a} {b}/{b} {c}/{c}")
+            lines.append(f"f {a}/{a} {c}/{c} {e}/{e}")
+            n += 2
+    with open(os.path.join(d, "sphere.obj"), "w") as fh:
+        fh.write("\n".join(lines) + "\n")
+    with open(os.path.join(d, "sphere.mtl"), "w") as fh:
+        fh.write("newmtl tex\nKd 1 1 1\nmap_Kd tex.png\n")
+    tw, th = 256, 128
+    x, y = np.meshgrid(np.arange(tw), np.arange(th))
+    c = ((x // 16 + y // 16) % 2).astype(np.int32)
+    rgb = np.stack([200 - 100 * c, 80 + 100 * c, x % 256], -1).astype(np.uint8)
+    Image.fromarray(rgb, "RGB").save(os.path.join(d, "tex.png"))
+    return os.path.join(d, "sphere.obj"), n
+
+
+def render_baseline(a):
+    """focalpose render (1 and 2 threads) against PyBullet's TinyRenderer,
+    interleaved round by round, on the bench view (benches/render.rs
+    `params`): 320x240, f = 240, the sphere at 1 m."""
+    import pybullet as pb
+    h, w = 240, 320
+    f, cx, cy = float(h), (w - 1) / 2, (h - 1) / 2
+    R = np.array([[0.96, 0.0, 0.28], [0.0, 1.0, 0.0], [-0.28, 0.0, 0.96]])
+    t = np.array([0.01, 0.02, 1.0])
+    rounds = max(a.rounds, 1)
+    with tempfile.TemporaryDirectory() as d:
+        obj, ntri = sphere_obj(d)
+        cmd = [a.binary, "render", "--mesh", obj, "--K", f"{f},{f},{cx},{cy}",
+               "--pose", ",".join(repr(float(v)) for v in list(R.flatten()) + list(t)),
+               "--size", f"{h}x{w}", "-o", os.path.join(d, "out.png"), "--force",
+               "--repeat", str(a.repeat)]
+        pb.connect(pb.DIRECT)
+        vis = pb.createVisualShape(pb.GEOM_MESH, fileName=obj)
+        pb.createMultiBody(baseVisualShapeIndex=vis)
+        T = np.eye(4)
+        T[:3, :3], T[:3, 3] = R, t
+        view = (np.diag([1.0, -1.0, -1.0, 1.0]) @ T).T.flatten().tolist()
+        near, far = 0.01, 10.0
+        P = np.zeros((4, 4))
+        P[0, 0], P[1, 1] = 2 * f / w, 2 * f / h
+        P[0, 2], P[1, 2] = 1 - 2 * cx / w, 2 * cy / h - 1
+        P[2, 2], P[2, 3], P[3, 2] = -(far + near) / (far - near), -2 * far * near / (far - near), -1
+        proj = P.T.flatten().tolist()
+
+        def pybullet_render():
+            pb.getCameraImage(w, h, viewMatrix=view, projectionMatrix=proj,
+                              renderer=pb.ER_TINY_RENDERER, shadow=0)
+
+        runs = {"pybullet tinyrenderer (1 thread)": [], "focalpose 1 thread": [], "focalpose 2 threads": []}
+        for _ in range(rounds):
+            runs["pybullet tinyrenderer (1 thread)"].append(timeit(pybullet_render, a.repeat))
+            for th, key in ((1, "focalpose 1 thread"), (2, "focalpose 2 threads")):
+                env = dict(os.environ, RAYON_NUM_THREADS=str(th))
+                p = subprocess.run(cmd, env=env, capture_output=True, text=True)
+                line = [l for l in p.stderr.splitlines() if l.startswith("render_ms")]
+                if not line:
+                    raise RuntimeError("focalpose render failed: " + p.stderr)
+                kv = dict(x.split("=") for x in line[0].split()[1:])
+                runs[key].append((float(kv["min"]), float(kv["median"])))
+        os.system("uptime")
+        print(f"render {w}x{h}, {ntri} triangles (textured UV sphere of benches/render.rs), "
+              f"{rounds} rounds x {a.repeat} runs, interleaved; pybullet API {pb.getAPIVersion()}")
+        res = {k: (min(r[0] for r in v), sorted(r[1] for r in v)[len(v) // 2]) for k, v in runs.items()}
+        ref = res["pybullet tinyrenderer (1 thread)"]
+        for k, (mn, md) in res.items():
+            print(f"{k:>34}: min {mn:8.2f} ms  median {md:8.2f} ms  "
+                  f"ratio to pybullet min {mn / ref[0]:5.2f} median {md / ref[1]:5.2f}")
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--threads", type=int, default=2)
@@ -112,7 +207,12 @@ def main():
     ap.add_argument("--rounds", type=int, default=0,
                     help="interleave onnxruntime and the Rust CLI (f32 and f64) for this many rounds of "
                          "--repeat runs each (a fairer comparison on a shared, loaded machine); skips torch")
+    ap.add_argument("--render", action="store_true",
+                    help="time the renderer against PyBullet's TinyRenderer instead of the network")
     a = ap.parse_args()
+    if a.render:
+        render_baseline(a)
+        return
     h, w = map(int, a.shape.split("x"))
     torch.set_num_threads(a.threads)
     torch.set_num_interop_threads(1)

@@ -321,6 +321,7 @@ pub fn cli_numbers(data: &[u8]) -> Result<()> {
         force: false,
         strict_materials: false,
         texture_fallback: false,
+        repeat: 0,
     };
     p::render_params(&args)?;
     Ok(())

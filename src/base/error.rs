@@ -122,7 +122,11 @@ impl Error {
 
 /// Check that every value is finite; `what` names the input in the error.
 pub fn ensure_finite<T: crate::Real>(what: &str, values: &[T]) -> Result<()> {
-    if values.iter().all(|v| v.is_finite()) {
+    // Blocks without an early exit inside, so that the test vectorises.
+    let finite = values
+        .chunks(1024)
+        .all(|b| b.iter().fold(true, |ok, v| ok & v.is_finite()));
+    if finite {
         Ok(())
     } else {
         Err(Error::non_finite(what))

@@ -60,6 +60,11 @@ pub struct RenderArgs {
     /// --strict-materials).
     #[arg(long, conflicts_with = "strict_materials")]
     pub texture_fallback: bool,
+    /// Also time the render (BVH built once, outside the timing): one
+    /// warm-up then this many timed renders; prints `render_ms min=..
+    /// median=..` to stderr (threads: RAYON_NUM_THREADS).
+    #[arg(long, default_value_t = 0)]
+    pub repeat: usize,
 }
 
 pub fn numbers(what: &str, s: &str, n: usize) -> Result<Vec<f64>> {
@@ -176,6 +181,22 @@ fn execute(a: &RenderArgs) -> Result<RenderOutput> {
     let mesh = Mesh::load_obj(&a.mesh, &opts)?;
     let r = Renderer::new(Arc::new(mesh))?;
     let out = r.render(&rp)?;
+    if a.repeat > 0 {
+        let mut ms = Vec::with_capacity(a.repeat);
+        for _ in 0..a.repeat {
+            let t0 = std::time::Instant::now();
+            let again = r.render(&rp)?;
+            ms.push(t0.elapsed().as_secs_f64() * 1e3);
+            std::hint::black_box(again);
+        }
+        ms.sort_by(|a, b| a.total_cmp(b));
+        eprintln!(
+            "render_ms min={:.2} median={:.2} threads={}",
+            ms[0],
+            ms[ms.len() / 2],
+            rayon::current_num_threads()
+        );
+    }
     write_outputs(a, &out)?;
     Ok(out)
 }

@@ -122,14 +122,6 @@ pub fn k_crop<T: Real>(
 /// (`C x out_h x out_w x grid_h x grid_w`), checked before any allocation.
 pub const ROI_ALIGN_MAX_SAMPLES: u64 = 1 << 32;
 
-/// One bilinear sample of the torchvision kernel's precomputation: four
-/// flat pixel offsets and weights (all zero outside the image).
-#[derive(Clone, Copy)]
-struct Tap<T> {
-    pos: [usize; 4],
-    w: [T; 4],
-}
-
 /// `torchvision.ops.roi_align(image[None], [[0, x1, y1, x2, y2]],
 /// (out_h, out_w), spatial_scale=1, sampling_ratio, aligned=False)` (SPEC 4.3).
 ///
@@ -195,8 +187,8 @@ pub fn roi_align<T: Real>(
         });
     }
     let count = T::from_usize((gh * gw).max(1));
-    // Precompute taps per (ph, pw, iy, ix) in the kernel's order. The
-    // sample coordinates depend on (ph, iy) and (pw, ix) separately.
+    // Sample coordinates in the kernel's order: they depend on (ph, iy) and
+    // (pw, ix) separately, so each axis is computed once.
     let coord = |start: T, p: usize, i: usize, bin: T, g: usize| -> T {
         start + T::from_usize(p) * bin + (T::from_f64(i as f64 + 0.5) * bin) / T::from_usize(g)
     };
@@ -225,22 +217,8 @@ pub fn roi_align<T: Real>(
     };
     let yax: Vec<_> = ys.iter().map(|&y| axis(y, h, hf)).collect();
     let xax: Vec<_> = xs.iter().map(|&x| axis(x, w, wf)).collect();
-    let tap = |yi: usize, xi: usize| -> Tap<T> {
-        match (yax[yi], xax[xi]) {
-            (Some((yl, yh, ly)), Some((xl, xh, lx))) => {
-                let hy = one - ly;
-                let hx = one - lx;
-                Tap {
-                    pos: [yl * w + xl, yl * w + xh, yh * w + xl, yh * w + xh],
-                    w: [hy * hx, hy * lx, ly * hx, ly * lx],
-                }
-            }
-            _ => Tap {
-                pos: [0; 4],
-                w: [T::zero(); 4],
-            },
-        }
-    };
+    // An out-of-range sample adds `0 * img[0] + ... = 0` to a sum that
+    // starts at `+0`, which leaves it unchanged: it is skipped.
     let data = image.data();
     let mut out = vec![T::zero(); c * out_h * out_w];
     out.par_chunks_mut(out_w)
@@ -249,15 +227,19 @@ pub fn roi_align<T: Real>(
             let ch = row / out_h;
             let ph = row % out_h;
             let img = &data[ch * h * w..(ch + 1) * h * w];
+            let ys = &yax[ph * gh..(ph + 1) * gh];
             for (pw, o) in dst.iter_mut().enumerate() {
+                let xs = &xax[pw * gw..(pw + 1) * gw];
                 let mut acc = T::zero();
-                for iy in 0..gh {
-                    for ix in 0..gw {
-                        let t = tap(ph * gh + iy, pw * gw + ix);
-                        acc += t.w[0] * img[t.pos[0]]
-                            + t.w[1] * img[t.pos[1]]
-                            + t.w[2] * img[t.pos[2]]
-                            + t.w[3] * img[t.pos[3]];
+                for &(yl, yh, ly) in ys.iter().flatten() {
+                    let hy = one - ly;
+                    let (r0, r1) = (&img[yl * w..], &img[yh * w..]);
+                    for &(xl, xh, lx) in xs.iter().flatten() {
+                        let hx = one - lx;
+                        acc += (hy * hx) * r0[xl]
+                            + (hy * lx) * r0[xh]
+                            + (ly * hx) * r1[xl]
+                            + (ly * lx) * r1[xh];
                     }
                 }
                 *o = acc / count;

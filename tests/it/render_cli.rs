@@ -128,6 +128,23 @@ fn cli_render_writes_all_outputs() {
         "{}",
         String::from_utf8_lossy(&o.stderr)
     );
+    // --repeat times repeated renders (benches/baselines.py --render) and
+    // writes the same outputs
+    let o = run(&["--force", "--repeat", "3"]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(0), "{err}");
+    let line = err
+        .lines()
+        .find(|l| l.starts_with("render_ms min="))
+        .unwrap_or_else(|| panic!("no render_ms line in {err:?}"));
+    let min: f64 = line["render_ms min=".len()..]
+        .split_whitespace()
+        .next()
+        .unwrap()
+        .parse()
+        .unwrap();
+    assert!(min > 0.0, "{line}");
+    assert_eq!(std::fs::read(&png).unwrap(), before);
     // no temporary files left behind
     let left: Vec<_> = std::fs::read_dir(&d)
         .unwrap()

@@ -1,8 +1,12 @@
 //! The BVH of the renderer (docs/spec.md 4.4): obvhs PLOC on `f32` boxes for
 //! the topology only, `f64` node bounds refit from the exact vertex
-//! coordinates, and the rigorous traversal whose result equals the brute
-//! force loop bit for bit. The argument ("Why the BVH equals brute force") is
-//! in the doc of [`super`]; the per-triangle test is [`super::ray`].
+//! coordinates, collapsed into a 4-wide tree ([`Node4`]: each node holds the
+//! boxes of up to four children side by side, tested together), and the
+//! rigorous traversal whose result equals the brute force loop bit for bit.
+//! The argument ("Why the BVH equals brute force") is in the doc of
+//! [`super`]; the per-triangle test is [`super::ray`]. The tree's shape only
+//! decides which triangles are tested, never a result: the box test is the
+//! same rigorous bound for every lane.
 
 use rayon::prelude::*;
 
@@ -29,6 +33,30 @@ pub(super) struct Tri {
     id: u32,
 }
 
+/// Lanes of a [`Node4`].
+const LANES: usize = 4;
+
+/// `Node4::count` of an unused lane.
+const EMPTY: u32 = u32::MAX;
+
+/// A node of the 4-wide BVH: the `f64` boxes of up to four children, one
+/// lane each (structure of arrays, so the four box tests vectorise).
+#[derive(Debug, Clone, Copy)]
+pub(super) struct Node4 {
+    /// `min[axis][lane]`.
+    min: [[f64; LANES]; 3],
+    /// `max[axis][lane]`.
+    max: [[f64; LANES]; 3],
+    /// Inner lane: index of the child `Node4`. Leaf lane: first entry in
+    /// `Renderer::tris`.
+    child: [u32; LANES],
+    /// 0 for an inner lane, [`EMPTY`] for an unused one, else the number of
+    /// triangles of the leaf.
+    count: [u32; LANES],
+    /// Bit `l` set iff lane `l` is used.
+    used: u32,
+}
+
 /// The three vertices of `tri`, in the file's order.
 pub(super) fn tri_vertices(mesh: &Mesh, tri: &[u32; 3]) -> [[f64; 3]; 3] {
     [
@@ -46,6 +74,24 @@ fn brute_k<const KX: usize, const KY: usize, const KZ: usize>(
 }
 
 fn bvh_k<const KX: usize, const KY: usize, const KZ: usize>(
+    this: &Renderer,
+    ray: &Ray,
+    stack: &mut Vec<(u32, f64)>,
+) -> Option<Hit> {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU has AVX2 (checked just above).
+        return unsafe { bvh_k_avx2::<KX, KY, KZ>(this, ray, stack) };
+    }
+    this.closest_bvh_k::<KX, KY, KZ>(ray, stack)
+}
+
+/// [`bvh_k`] compiled for AVX2, so that the four lanes of a box test run as
+/// one vector. The same IEEE operations either way (Rust never fuses a
+/// multiply and an add on its own), so the bits do not depend on it.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn bvh_k_avx2<const KX: usize, const KY: usize, const KZ: usize>(
     this: &Renderer,
     ray: &Ray,
     stack: &mut Vec<(u32, f64)>,
@@ -83,48 +129,53 @@ impl Renderer {
         best
     }
 
-    /// Rigorous box test (module doc); returns the lowest possible `t`.
+    /// The rigorous box test (module doc) of the four lanes of `n` at once:
+    /// lane `l` may hold the closest hit only if bit `l` of the result is set,
+    /// and then `lo[l]` is the lowest `t` any hit inside it can have. Every
+    /// lane runs the same operations as a scalar test would (the choice by
+    /// the ray's signs is made once, outside the lanes).
     #[inline(always)]
-    fn node_bound<const KX: usize, const KY: usize, const KZ: usize>(
+    fn node4_bound<const KX: usize, const KY: usize, const KZ: usize>(
         ray: &Ray,
-        n: &Node,
+        n: &Node4,
         best_t: f64,
-    ) -> Option<f64> {
+        lo: &mut [f64; LANES],
+    ) -> u32 {
         let (kx, ky, kz) = (KX, KY, KZ);
         let o = &ray.o;
-        let zl = n.min[kz] - o[kz];
-        let zh = n.max[kz] - o[kz];
-        let (z0, z1) = if ray.sz >= 0.0 {
-            (ray.sz * zl, ray.sz * zh)
-        } else {
-            (ray.sz * zh, ray.sz * zl)
+        let pick = |s: f64| {
+            if s >= 0.0 {
+                (&n.min[kz], &n.max[kz])
+            } else {
+                (&n.max[kz], &n.min[kz])
+            }
         };
-        let m = 1e-12 * z0.abs().max(z1.abs());
-        let lo = z0 - m;
-        let (a0, a1) = if ray.sx >= 0.0 {
-            (ray.sx * zl, ray.sx * zh)
-        } else {
-            (ray.sx * zh, ray.sx * zl)
-        };
-        let (b0, b1) = if ray.sy >= 0.0 {
-            (ray.sy * zl, ray.sy * zh)
-        } else {
-            (ray.sy * zh, ray.sy * zl)
-        };
-        // evaluated without short-circuit: one unpredictable branch per box
-        let miss = (z1 + m < NEAR)
-            | (lo > best_t)
-            | ((n.min[kx] - o[kx]) - a1 > 0.0)
-            | ((n.max[kx] - o[kx]) - a0 < 0.0)
-            | ((n.min[ky] - o[ky]) - b1 > 0.0)
-            | ((n.max[ky] - o[ky]) - b0 < 0.0);
-        if miss {
-            None
-        } else {
-            Some(lo)
+        // the z extremes each product is lowest / highest at
+        let (zs0, zs1) = pick(ray.sz);
+        let (zx0, zx1) = pick(ray.sx);
+        let (zy0, zy1) = pick(ray.sy);
+        let mut mask = 0u32;
+        for l in 0..LANES {
+            let z0 = ray.sz * (zs0[l] - o[kz]);
+            let z1 = ray.sz * (zs1[l] - o[kz]);
+            let m = 1e-12 * z0.abs().max(z1.abs());
+            lo[l] = z0 - m;
+            let a0 = ray.sx * (zx0[l] - o[kz]);
+            let a1 = ray.sx * (zx1[l] - o[kz]);
+            let b0 = ray.sy * (zy0[l] - o[kz]);
+            let b1 = ray.sy * (zy1[l] - o[kz]);
+            let miss = (z1 + m < NEAR)
+                | (lo[l] > best_t)
+                | ((n.min[kx][l] - o[kx]) - a1 > 0.0)
+                | ((n.max[kx][l] - o[kx]) - a0 < 0.0)
+                | ((n.min[ky][l] - o[ky]) - b1 > 0.0)
+                | ((n.max[ky][l] - o[ky]) - b0 < 0.0);
+            mask |= ((!miss) as u32) << l;
         }
+        mask & n.used
     }
 
+    #[inline(always)]
     fn closest_bvh_k<const KX: usize, const KY: usize, const KZ: usize>(
         &self,
         ray: &Ray,
@@ -136,44 +187,51 @@ impl Renderer {
             return None;
         }
         stack.clear();
-        if let Some(lo) = Self::node_bound::<KX, KY, KZ>(ray, &self.nodes[0], best_t) {
-            stack.push((0, lo));
-        }
-        while let Some((ni, lo)) = stack.pop() {
-            if lo > best_t {
+        stack.push((0, f64::NEG_INFINITY));
+        let mut lo = [0.0; LANES];
+        while let Some((ni, node_lo)) = stack.pop() {
+            if node_lo > best_t {
                 continue;
             }
             let n = &self.nodes[ni as usize];
-            if n.count > 0 {
-                let s = n.first as usize;
-                for tri in &self.tris[s..s + n.count as usize] {
-                    if let Some(h) = intersect::<KX, KY, KZ>(ray, &tri.v, tri.id) {
-                        if better(&h, &best) {
-                            best_t = h.t;
-                            best = Some(h);
-                        }
-                    }
+            let mut mask = Self::node4_bound::<KX, KY, KZ>(ray, n, best_t, &mut lo);
+            // Lanes nearest first: leaves are tested at once, inner lanes
+            // pushed so that the nearest is popped first.
+            let mut order = [0usize; LANES];
+            let mut k = 0;
+            while mask != 0 {
+                let l = mask.trailing_zeros() as usize;
+                mask &= mask - 1;
+                let mut j = k;
+                while j > 0 && lo[order[j - 1]] > lo[l] {
+                    order[j] = order[j - 1];
+                    j -= 1;
                 }
-            } else {
-                let c0 = n.first;
-                let c1 = n.first + 1;
-                let h0 = Self::node_bound::<KX, KY, KZ>(ray, &self.nodes[c0 as usize], best_t);
-                let h1 = Self::node_bound::<KX, KY, KZ>(ray, &self.nodes[c1 as usize], best_t);
-                match (h0, h1) {
-                    (Some(l0), Some(l1)) => {
-                        if l0 <= l1 {
-                            stack.push((c1, l1));
-                            stack.push((c0, l0));
-                        } else {
-                            stack.push((c0, l0));
-                            stack.push((c1, l1));
+                order[j] = l;
+                k += 1;
+            }
+            let first_push = stack.len();
+            for &l in &order[..k] {
+                if lo[l] > best_t {
+                    continue;
+                }
+                let c = n.count[l];
+                if c > 0 {
+                    let s = n.child[l] as usize;
+                    for tri in &self.tris[s..s + c as usize] {
+                        if let Some(h) = intersect::<KX, KY, KZ>(ray, &tri.v, tri.id) {
+                            if better(&h, &best) {
+                                best_t = h.t;
+                                best = Some(h);
+                            }
                         }
                     }
-                    (Some(l0), None) => stack.push((c0, l0)),
-                    (None, Some(l1)) => stack.push((c1, l1)),
-                    (None, None) => {}
+                } else {
+                    stack.push((n.child[l], lo[l]));
                 }
             }
+            // nearest inner lane on top of the stack
+            stack[first_push..].reverse();
         }
         best
     }
@@ -183,7 +241,7 @@ impl Renderer {
 /// `f32` boxes for the topology, then `f64` bounds refit from the vertices.
 /// Falls back to one leaf if the obvhs layout does not reach every live
 /// triangle exactly once.
-pub(super) fn build_bvh(mesh: &Mesh, live: &[u32]) -> (Vec<Node>, Vec<Tri>) {
+pub(super) fn build_bvh(mesh: &Mesh, live: &[u32]) -> (Vec<Node4>, Vec<Tri>) {
     if live.is_empty() {
         return (Vec::new(), Vec::new());
     }
@@ -197,9 +255,79 @@ pub(super) fn build_bvh(mesh: &Mesh, live: &[u32]) -> (Vec<Node>, Vec<Tri>) {
     if reached_once(&nodes, &tris, &order, mesh.triangles.len()) != live.len() {
         let (mut nodes, tris) = single_leaf(mesh, live);
         refit(&mut nodes, &tris, &[0]);
-        return (nodes, tris);
+        return (collapse4(&nodes), tris);
     }
-    (nodes, tris)
+    (collapse4(&nodes), tris)
+}
+
+/// Half the surface area of a node's box (the collapse's choice of which
+/// child to open).
+fn half_area(n: &Node) -> f64 {
+    let d = [
+        n.max[0] - n.min[0],
+        n.max[1] - n.min[1],
+        n.max[2] - n.min[2],
+    ];
+    d[0] * d[1] + d[1] * d[2] + d[2] * d[0]
+}
+
+/// The 4-wide tree of a refit binary tree (root first): each `Node4` takes
+/// a binary node's two children and opens its largest inner lane (first on
+/// ties) into its two children while it has fewer than four lanes. The
+/// lanes' boxes are the binary nodes' boxes, so the bounds stay the exact
+/// vertex extremes. Iterative (no recursion on deep trees).
+fn collapse4(nodes: &[Node]) -> Vec<Node4> {
+    let empty = Node4 {
+        min: [[0.0; LANES]; 3],
+        max: [[0.0; LANES]; 3],
+        child: [0; LANES],
+        count: [EMPTY; LANES],
+        used: 0,
+    };
+    let mut out = vec![empty];
+    let mut work = vec![(0usize, 0u32)];
+    while let Some((q, b)) = work.pop() {
+        let bn = &nodes[b as usize];
+        let mut lanes: Vec<u32> = if bn.count > 0 {
+            vec![b]
+        } else {
+            vec![bn.first, bn.first + 1]
+        };
+        while lanes.len() < LANES {
+            let mut pick: Option<(usize, f64)> = None;
+            for (j, &c) in lanes.iter().enumerate() {
+                let cn = &nodes[c as usize];
+                if cn.count == 0 && pick.is_none_or(|(_, a)| half_area(cn) > a) {
+                    pick = Some((j, half_area(cn)));
+                }
+            }
+            let Some((j, _)) = pick else { break };
+            let c = lanes.remove(j);
+            let cn = &nodes[c as usize];
+            lanes.insert(j, cn.first + 1);
+            lanes.insert(j, cn.first);
+        }
+        let mut node = empty;
+        for (l, &c) in lanes.iter().enumerate() {
+            let cn = &nodes[c as usize];
+            for k in 0..3 {
+                node.min[k][l] = cn.min[k];
+                node.max[k][l] = cn.max[k];
+            }
+            node.used |= 1 << l;
+            if cn.count > 0 {
+                node.child[l] = cn.first;
+                node.count[l] = cn.count;
+            } else {
+                node.child[l] = out.len() as u32;
+                node.count[l] = 0;
+                out.push(empty);
+                work.push((out.len() - 1, c));
+            }
+        }
+        out[q] = node;
+    }
+    out
 }
 
 /// Triangle `i` of the mesh with its vertices.

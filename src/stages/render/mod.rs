@@ -68,7 +68,7 @@ use crate::io::picture::{png_bytes, Picture};
 use crate::io::safetensors::{serialize, Data, NamedTensor};
 use crate::{Error, Result};
 
-use bvh::{build_bvh, tri_vertices, Node, Tri};
+use bvh::{build_bvh, tri_vertices, Node4, Tri};
 use ray::Ray;
 use shade::normal_of;
 
@@ -294,7 +294,7 @@ impl RenderOutput {
 /// The renderer of one mesh: its BVH (built once) and per-triangle normals.
 pub struct Renderer {
     mesh: Arc<Mesh>,
-    nodes: Vec<Node>,
+    nodes: Vec<Node4>,
     tris: Vec<Tri>,
     /// Unit geometric normal per triangle id (`None`: degenerate).
     normals: Vec<Option<[f64; 3]>>,
