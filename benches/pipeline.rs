@@ -3,7 +3,9 @@
 //! networks (generated weights), against its 16 network forward passes alone
 //! measured in the same run. Prints the ratio and the peak RSS.
 //!
-//! `cargo bench --bench pipeline` (2 threads by default: `RAYON_NUM_THREADS`).
+//! `cargo bench --bench pipeline` (2 threads by default: `RAYON_NUM_THREADS`;
+//! `FOCALPOSE_PIPELINE_REPS` side-by-side repetitions, default 10;
+//! `FOCALPOSE_PIPELINE_SIDE_BY_SIDE=1` skips the criterion groups).
 
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -87,31 +89,40 @@ fn main() {
         .measurement_time(Duration::from_secs(30))
         .warm_up_time(Duration::from_secs(3))
         .configure_from_args();
+    // FOCALPOSE_PIPELINE_SIDE_BY_SIDE=1: only the side-by-side ratio below.
+    let criterion_groups = std::env::var_os("FOCALPOSE_PIPELINE_SIDE_BY_SIDE").is_none();
     let mut g = c.benchmark_group(format!("pipeline_release_640x640_{threads}threads"));
-    g.bench_function("end_to_end_coarse_plus_15", |b| {
-        b.iter(|| {
-            let mut pred = NetworkPredictor {
-                coarse: coarse.clone(),
-                refiner: refiner.clone(),
-            };
-            pool.install(|| pipe.run(&obs, &mut pred).unwrap())
-        })
-    });
-    g.bench_function("forward_only_16", |b| {
-        b.iter(|| {
-            pool.install(|| {
-                for (i, x) in inputs.iter().enumerate() {
-                    let net = if i == 0 { &coarse } else { &refiner };
-                    net.forward(x, false).unwrap();
-                }
+    if criterion_groups {
+        g.bench_function("end_to_end_coarse_plus_15", |b| {
+            b.iter(|| {
+                let mut pred = NetworkPredictor {
+                    coarse: coarse.clone(),
+                    refiner: refiner.clone(),
+                };
+                pool.install(|| pipe.run(&obs, &mut pred).unwrap())
             })
-        })
-    });
+        });
+        g.bench_function("forward_only_16", |b| {
+            b.iter(|| {
+                pool.install(|| {
+                    for (i, x) in inputs.iter().enumerate() {
+                        let net = if i == 0 { &coarse } else { &refiner };
+                        net.forward(x, false).unwrap();
+                    }
+                })
+            })
+        });
+    }
     g.finish();
-    // A direct side-by-side measurement for the ratio.
-    let reps = 5;
-    let mut t_e2e = Duration::ZERO;
-    let mut t_fwd = Duration::ZERO;
+    // A direct side-by-side measurement for the ratio: reps alternate one
+    // end-to-end run and its 16 forwards, so both see the same machine
+    // state; the ratio of the minima is the least disturbed by other load.
+    let reps: usize = std::env::var("FOCALPOSE_PIPELINE_REPS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(10);
+    let mut e2e = Vec::with_capacity(reps);
+    let mut fwd = Vec::with_capacity(reps);
     for _ in 0..reps {
         let t0 = Instant::now();
         let mut pred = NetworkPredictor {
@@ -119,7 +130,7 @@ fn main() {
             refiner: refiner.clone(),
         };
         pool.install(|| pipe.run(&obs, &mut pred).unwrap());
-        t_e2e += t0.elapsed();
+        e2e.push(t0.elapsed().as_secs_f64() * 1e3);
         let t0 = Instant::now();
         pool.install(|| {
             for (i, x) in inputs.iter().enumerate() {
@@ -127,15 +138,23 @@ fn main() {
                 net.forward(x, false).unwrap();
             }
         });
-        t_fwd += t0.elapsed();
+        fwd.push(t0.elapsed().as_secs_f64() * 1e3);
     }
-    let e = t_e2e.as_secs_f64() / reps as f64;
-    let f = t_fwd.as_secs_f64() / reps as f64;
+    let mut ratios: Vec<f64> = e2e.iter().zip(&fwd).map(|(e, f)| e / f).collect();
+    ratios.sort_by(f64::total_cmp);
+    let min = |v: &[f64]| v.iter().copied().fold(f64::INFINITY, f64::min);
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
     println!(
-        "side by side ({reps} reps, {threads} threads): end-to-end {:.1} ms, 16 forwards {:.1} ms, ratio {:.3} (target <= 1.10)",
-        e * 1e3,
-        f * 1e3,
-        e / f
+        "side by side ({reps} reps, {threads} threads): end-to-end min {:.1} / mean {:.1} ms, \
+         16 forwards min {:.1} / mean {:.1} ms; ratio of minima {:.3}, of means {:.3}, \
+         median per-rep ratio {:.3} (target <= 1.10)",
+        min(&e2e),
+        mean(&e2e),
+        min(&fwd),
+        mean(&fwd),
+        min(&e2e) / min(&fwd),
+        mean(&e2e) / mean(&fwd),
+        ratios[reps / 2]
     );
     println!(
         "peak RSS: {:.0} MB after loading two full networks, {:.0} MB at the end (target <= 700 MB)",

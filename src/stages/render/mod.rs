@@ -382,79 +382,69 @@ impl Renderer {
             let dc = [(x - k.cx) / k.fx, (y - k.cy) / k.fy, 1.0];
             Ray::new(o, mat_t_vec(r, &dc))
         };
-        #[derive(Clone, Copy, Default)]
-        struct Px {
-            rgb: [u8; 3],
-            depth: f64,
-            id: u32,
-            bary: [f64; 2],
-        }
-        let mut px = vec![Px::default(); h * w];
-        px.par_chunks_mut(w).enumerate().for_each(|(row, out)| {
-            let mut stack = Vec::with_capacity(64);
-            let mut closest = |ray: &Ray| {
-                if brute {
-                    self.closest_brute(ray)
-                } else {
-                    self.closest_bvh(ray, &mut stack)
-                }
-            };
-            let y = row as f64 + p.offset[1];
-            for (col, o) in out.iter_mut().enumerate() {
-                let x = col as f64 + p.offset[0];
-                let ray = ray_at(x, y);
-                let hit = closest(&ray);
-                let c = if s == 1 {
-                    self.shade(&ray, &hit)
-                } else {
-                    let mut acc = [0.0f64; 3];
-                    for &sj in &sub {
-                        for &si in &sub {
-                            let sray = ray_at(x + si, y + sj);
-                            let sh = closest(&sray);
-                            let c = self.shade(&sray, &sh);
-                            acc = [acc[0] + c[0], acc[1] + c[1], acc[2] + c[2]];
-                        }
+        // Every output array written in place, row by row (no per-pixel
+        // staging buffer to fill and copy).
+        let mut rgb = vec![0u8; 3 * h * w];
+        let mut depth = vec![0.0f64; h * w];
+        let mut triangle_id = vec![NO_HIT; h * w];
+        let mut barycentric = vec![[0.0f64; 2]; h * w];
+        rgb.par_chunks_mut(3 * w)
+            .zip(depth.par_chunks_mut(w))
+            .zip(triangle_id.par_chunks_mut(w))
+            .zip(barycentric.par_chunks_mut(w))
+            .enumerate()
+            .for_each(|(row, (((rgb, depth), ids), bary))| {
+                let mut stack = Vec::with_capacity(64);
+                let mut closest = |ray: &Ray| {
+                    if brute {
+                        self.closest_brute(ray)
+                    } else {
+                        self.closest_bvh(ray, &mut stack)
                     }
-                    let n = (s * s) as f64;
-                    [acc[0] / n, acc[1] / n, acc[2] / n]
                 };
-                o.rgb = c.map(quantize);
-                match hit {
-                    Some(hh) => {
-                        o.depth = hh.t;
-                        o.id = hh.id;
-                        o.bary = [hh.v / hh.det, hh.w / hh.det];
-                    }
-                    None => {
-                        o.depth = 0.0;
-                        o.id = NO_HIT;
-                        o.bary = [0.0; 2];
+                let y = row as f64 + p.offset[1];
+                for col in 0..w {
+                    let x = col as f64 + p.offset[0];
+                    let ray = ray_at(x, y);
+                    let hit = closest(&ray);
+                    let c = if s == 1 {
+                        self.shade(&ray, &hit)
+                    } else {
+                        let mut acc = [0.0f64; 3];
+                        for &sj in &sub {
+                            for &si in &sub {
+                                let sray = ray_at(x + si, y + sj);
+                                let sh = closest(&sray);
+                                let c = self.shade(&sray, &sh);
+                                acc = [acc[0] + c[0], acc[1] + c[1], acc[2] + c[2]];
+                            }
+                        }
+                        let n = (s * s) as f64;
+                        [acc[0] / n, acc[1] / n, acc[2] / n]
+                    };
+                    rgb[3 * col..3 * col + 3].copy_from_slice(&c.map(quantize));
+                    // empty pixels keep depth 0, NO_HIT and [0, 0]
+                    if let Some(hh) = hit {
+                        depth[col] = hh.t;
+                        ids[col] = hh.id;
+                        bary[col] = [hh.v / hh.det, hh.w / hh.det];
                     }
                 }
-            }
-        });
-        // The fields are filled below to `3 h w` bytes: valid by construction.
-        let mut out = RenderOutput {
+            });
+        let mask = triangle_id.iter().map(|&id| id != NO_HIT).collect();
+        let out = RenderOutput {
             height: h,
             width: w,
             image: Picture {
                 width: w,
                 height: h,
-                rgb: Vec::with_capacity(3 * h * w),
+                rgb,
             },
-            depth: Vec::with_capacity(h * w),
-            mask: Vec::with_capacity(h * w),
-            triangle_id: Vec::with_capacity(h * w),
-            barycentric: Vec::with_capacity(h * w),
+            depth,
+            mask,
+            triangle_id,
+            barycentric,
         };
-        for q in &px {
-            out.image.rgb.extend_from_slice(&q.rgb);
-            out.depth.push(q.depth);
-            out.mask.push(q.id != NO_HIT);
-            out.triangle_id.push(q.id);
-            out.barycentric.push(q.bary);
-        }
         Ok(out)
     }
 }
