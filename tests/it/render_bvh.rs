@@ -244,6 +244,52 @@ fn bvh_equals_brute_force_random_soups() {
     }
 }
 
+/// The renderer traces rays in packets of neighbours along a row when they
+/// share one axis permutation, one by one otherwise and at the row's end:
+/// odd widths and wide views (the permutation changes across the image)
+/// exercise every path, which must all equal brute force.
+#[test]
+fn bvh_packets_equal_brute_force_odd_widths_wide_views() {
+    let mut rng = Rng(7);
+    for seed in 0..4 {
+        let mut tris = Vec::new();
+        for _ in 0..200 {
+            let c = [
+                rng.range(-0.4, 0.4),
+                rng.range(-0.4, 0.4),
+                rng.range(-0.4, 0.4),
+            ];
+            let s = rng.range(0.02, 0.15);
+            let mut t = [[0.0; 3]; 3];
+            for v in &mut t {
+                *v = [0, 1, 2].map(|k| c[k] + s * rng.range(-1.0, 1.0));
+            }
+            tris.push(t);
+        }
+        let ps: Vec<RenderParams> = [(37, 53), (29, 61), (41, 47)]
+            .into_iter()
+            .map(|(h, w)| {
+                let t = [
+                    rng.range(-0.1, 0.1),
+                    rng.range(-0.1, 0.1),
+                    rng.range(0.9, 1.4),
+                ];
+                // f about half the width: rays up to ~45 degrees off axis
+                params(
+                    h,
+                    w,
+                    rng.range(18.0, 30.0),
+                    random_rot(&mut rng),
+                    t,
+                    [0.5, 0.5],
+                )
+            })
+            .collect();
+        let hits = check_bvh_eq_brute(soup(&tris), &ps, &format!("wide soup {seed}"));
+        assert!(hits > 300, "wide soup {seed} renders something ({hits})");
+    }
+}
+
 #[test]
 fn bvh_equals_brute_force_adversarial() {
     // 1. rays through shared edges and vertices: a grid plane whose vertices lie

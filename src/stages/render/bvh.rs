@@ -99,6 +99,33 @@ unsafe fn bvh_k_avx2<const KX: usize, const KY: usize, const KZ: usize>(
     this.closest_bvh_k::<KX, KY, KZ>(ray, stack)
 }
 
+/// Rays traced together by [`Renderer::closest_bvh_packet`].
+pub(super) const PACKET: usize = 4;
+
+fn packet_k<const KX: usize, const KY: usize, const KZ: usize>(
+    this: &Renderer,
+    rays: &[Ray; PACKET],
+    stack: &mut Vec<(u32, f64)>,
+) -> [Option<Hit>; PACKET] {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU has AVX2 (checked just above).
+        return unsafe { packet_k_avx2::<KX, KY, KZ>(this, rays, stack) };
+    }
+    this.closest_packet_k::<KX, KY, KZ>(rays, stack)
+}
+
+/// [`packet_k`] compiled for AVX2 (same operations, see [`bvh_k_avx2`]).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn packet_k_avx2<const KX: usize, const KY: usize, const KZ: usize>(
+    this: &Renderer,
+    rays: &[Ray; PACKET],
+    stack: &mut Vec<(u32, f64)>,
+) -> [Option<Hit>; PACKET] {
+    this.closest_packet_k::<KX, KY, KZ>(rays, stack)
+}
+
 impl Renderer {
     /// Closest hit by testing every non-degenerate triangle (the definition).
     pub(super) fn closest_brute(&self, ray: &Ray) -> Option<Hit> {
@@ -108,6 +135,22 @@ impl Renderer {
     /// Closest hit through the BVH; equals [`Renderer::closest_brute`].
     pub(super) fn closest_bvh(&self, ray: &Ray, stack: &mut Vec<(u32, f64)>) -> Option<Hit> {
         dispatch_axes!(ray, bvh_k(self, ray, stack))
+    }
+
+    /// The closest hits of [`PACKET`] rays, traced together through the
+    /// BVH (one node visit serves every ray whose box test passes); each
+    /// equals [`Renderer::closest_bvh`] of its ray. `None` when the rays do
+    /// not share one axis permutation (trace them one by one then).
+    pub(super) fn closest_bvh_packet(
+        &self,
+        rays: &[Ray; PACKET],
+        stack: &mut Vec<(u32, f64)>,
+    ) -> Option<[Option<Hit>; PACKET]> {
+        let axes = |r: &Ray| (r.kx, r.ky, r.kz);
+        if rays.iter().any(|r| axes(r) != axes(&rays[0])) {
+            return None;
+        }
+        Some(dispatch_axes!(rays[0], packet_k(self, rays, stack)))
     }
 
     fn closest_brute_k<const KX: usize, const KY: usize, const KZ: usize>(
@@ -173,6 +216,88 @@ impl Renderer {
             mask |= ((!miss) as u32) << l;
         }
         mask & n.used
+    }
+
+    /// [`Renderer::closest_bvh_k`] for a packet. A node is visited when any
+    /// ray's rigorous box test passes; for each ray a leaf's triangles are
+    /// tested only if that ray's test of the leaf passed, and a node is
+    /// skipped only when its lowest `t` over the packet's rays is above
+    /// every ray's best `t` (so above each ray's own bound). Each ray thus
+    /// tests every triangle its single-ray traversal could not skip, and
+    /// keeps the least `(t, id)`: the same hit.
+    #[inline(always)]
+    fn closest_packet_k<const KX: usize, const KY: usize, const KZ: usize>(
+        &self,
+        rays: &[Ray; PACKET],
+        stack: &mut Vec<(u32, f64)>,
+    ) -> [Option<Hit>; PACKET] {
+        let mut best: [Option<Hit>; PACKET] = [None; PACKET];
+        let mut best_t = [FAR; PACKET];
+        if self.nodes.is_empty() {
+            return best;
+        }
+        stack.clear();
+        stack.push((0, f64::NEG_INFINITY));
+        let mut lo = [[0.0; LANES]; PACKET];
+        let mut masks = [0u32; PACKET];
+        while let Some((ni, node_lo)) = stack.pop() {
+            let worst = best_t.iter().fold(f64::NEG_INFINITY, |a, &b| a.max(b));
+            if node_lo > worst {
+                continue;
+            }
+            let n = &self.nodes[ni as usize];
+            let mut any = 0;
+            for r in 0..PACKET {
+                masks[r] = Self::node4_bound::<KX, KY, KZ>(&rays[r], n, best_t[r], &mut lo[r]);
+                any |= masks[r];
+            }
+            // the packet's lowest t per lane
+            let mut plo = [f64::INFINITY; LANES];
+            for (l, p) in plo.iter_mut().enumerate() {
+                for r in 0..PACKET {
+                    if masks[r] >> l & 1 == 1 && lo[r][l] < *p {
+                        *p = lo[r][l];
+                    }
+                }
+            }
+            let mut order = [0usize; LANES];
+            let mut k = 0;
+            while any != 0 {
+                let l = any.trailing_zeros() as usize;
+                any &= any - 1;
+                let mut j = k;
+                while j > 0 && plo[order[j - 1]] > plo[l] {
+                    order[j] = order[j - 1];
+                    j -= 1;
+                }
+                order[j] = l;
+                k += 1;
+            }
+            let first_push = stack.len();
+            for &l in &order[..k] {
+                let c = n.count[l];
+                if c > 0 {
+                    let s = n.child[l] as usize;
+                    for r in 0..PACKET {
+                        if masks[r] >> l & 1 == 0 || lo[r][l] > best_t[r] {
+                            continue;
+                        }
+                        for tri in &self.tris[s..s + c as usize] {
+                            if let Some(h) = intersect::<KX, KY, KZ>(&rays[r], &tri.v, tri.id) {
+                                if better(&h, &best[r]) {
+                                    best_t[r] = h.t;
+                                    best[r] = Some(h);
+                                }
+                            }
+                        }
+                    }
+                } else {
+                    stack.push((n.child[l], plo[l]));
+                }
+            }
+            stack[first_push..].reverse();
+        }
+        best
     }
 
     #[inline(always)]

@@ -69,7 +69,7 @@ use crate::io::safetensors::{serialize, Data, NamedTensor};
 use crate::{Error, Result};
 
 use bvh::{build_bvh, tri_vertices, Node4, Tri};
-use ray::Ray;
+use ray::{Hit, Ray};
 use shade::normal_of;
 
 /// Near limit of visible depth (metres).
@@ -395,6 +395,28 @@ impl Renderer {
             .enumerate()
             .for_each(|(row, (((rgb, depth), ids), bary))| {
                 let mut stack = Vec::with_capacity(64);
+                let y = row as f64 + p.offset[1];
+                // One ray per pixel through the BVH: traced in packets of
+                // PACKET neighbours (the same hits, bvh.rs).
+                let mut hits: Vec<Option<Hit>> = Vec::new();
+                if s == 1 && !brute {
+                    hits.reserve(w);
+                    let mut col = 0;
+                    while col < w {
+                        if col + bvh::PACKET <= w {
+                            let rays: [Ray; bvh::PACKET] =
+                                std::array::from_fn(|i| ray_at((col + i) as f64 + p.offset[0], y));
+                            if let Some(hs) = self.closest_bvh_packet(&rays, &mut stack) {
+                                hits.extend(hs);
+                                col += bvh::PACKET;
+                                continue;
+                            }
+                        }
+                        let ray = ray_at(col as f64 + p.offset[0], y);
+                        hits.push(self.closest_bvh(&ray, &mut stack));
+                        col += 1;
+                    }
+                }
                 let mut closest = |ray: &Ray| {
                     if brute {
                         self.closest_brute(ray)
@@ -402,11 +424,13 @@ impl Renderer {
                         self.closest_bvh(ray, &mut stack)
                     }
                 };
-                let y = row as f64 + p.offset[1];
                 for col in 0..w {
                     let x = col as f64 + p.offset[0];
                     let ray = ray_at(x, y);
-                    let hit = closest(&ray);
+                    let hit = match hits.get(col) {
+                        Some(&h) => h,
+                        None => closest(&ray),
+                    };
                     let c = if s == 1 {
                         self.shade(&ray, &hit)
                     } else {
