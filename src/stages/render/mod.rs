@@ -396,24 +396,26 @@ impl Renderer {
             .for_each(|(row, (((rgb, depth), ids), bary))| {
                 let mut stack = Vec::with_capacity(64);
                 let y = row as f64 + p.offset[1];
-                // One ray per pixel through the BVH: traced in packets of
-                // PACKET neighbours (the same hits, bvh.rs).
+                // The row's primary rays, then (BVH) their hits, traced in
+                // packets of PACKET neighbours (the same hits, bvh.rs).
+                let rays: Vec<Ray> = (0..w)
+                    .map(|col| ray_at(col as f64 + p.offset[0], y))
+                    .collect();
                 let mut hits: Vec<Option<Hit>> = Vec::new();
-                if s == 1 && !brute {
+                if !brute {
                     hits.reserve(w);
                     let mut col = 0;
                     while col < w {
-                        if col + bvh::PACKET <= w {
-                            let rays: [Ray; bvh::PACKET] =
-                                std::array::from_fn(|i| ray_at((col + i) as f64 + p.offset[0], y));
-                            if let Some(hs) = self.closest_bvh_packet(&rays, &mut stack) {
+                        if let Some(packet) = rays.get(col..col + bvh::PACKET) {
+                            let packet: &[Ray; bvh::PACKET] =
+                                packet.try_into().expect("PACKET rays");
+                            if let Some(hs) = self.closest_bvh_packet(packet, &mut stack) {
                                 hits.extend(hs);
                                 col += bvh::PACKET;
                                 continue;
                             }
                         }
-                        let ray = ray_at(col as f64 + p.offset[0], y);
-                        hits.push(self.closest_bvh(&ray, &mut stack));
+                        hits.push(self.closest_bvh(&rays[col], &mut stack));
                         col += 1;
                     }
                 }
@@ -424,15 +426,14 @@ impl Renderer {
                         self.closest_bvh(ray, &mut stack)
                     }
                 };
-                for col in 0..w {
+                for (col, ray) in rays.iter().enumerate() {
                     let x = col as f64 + p.offset[0];
-                    let ray = ray_at(x, y);
                     let hit = match hits.get(col) {
                         Some(&h) => h,
-                        None => closest(&ray),
+                        None => closest(ray),
                     };
                     let c = if s == 1 {
-                        self.shade(&ray, &hit)
+                        self.shade(ray, &hit)
                     } else {
                         let mut acc = [0.0f64; 3];
                         for &sj in &sub {
