@@ -50,6 +50,10 @@
 //! range widened by `1e-12` relative. A box is skipped only when these
 //! rigorous bounds exclude the origin or when its lowest possible `t` is
 //! strictly greater than the best `t` so far; ties are then settled by id.
+//! Rays traced together in a packet (`bvh.rs`) keep this per ray: a node is
+//! skipped only when every ray of the packet may skip it, and a ray tests a
+//! leaf's triangles only when its own box test of the leaf passed, so each
+//! ray tests at least the triangles its single-ray traversal tests.
 
 mod bvh;
 mod ray;
