@@ -580,22 +580,39 @@ impl<T: Real + IntoDumpData> Pipeline<T> {
         k_in: &Intrinsics<T>,
         pose: &Pose<T>,
     ) -> Result<CropStage<T>> {
-        let cfg = &self.geometry.config;
-        let points_uv = project_points_robust(k_in, pose, &self.geometry.crop_points)?;
-        let (crop_box, k_crop) = self.geometry.crop(k_in, pose)?;
-        let crop = roi_align(
-            &obs.image,
-            &crop_box.crop_box,
-            cfg.net_h,
-            cfg.net_w,
-            SAMPLING_RATIO,
-        )?;
+        let (points_uv, crop_box, k_crop) = self.crop_geometry(k_in, pose)?;
+        let crop = self.roi_crop(obs, &crop_box)?;
         Ok(CropStage {
             points_uv,
             crop_box,
             k_crop,
             crop,
         })
+    }
+
+    /// The crop's geometry (docs/spec.md 4.2): the projected points, the
+    /// crop box and `K_crop`.
+    #[allow(clippy::type_complexity)]
+    fn crop_geometry(
+        &self,
+        k_in: &Intrinsics<T>,
+        pose: &Pose<T>,
+    ) -> Result<(Vec<[T; 2]>, CropBox<T>, Intrinsics<T>)> {
+        let points_uv = project_points_robust(k_in, pose, &self.geometry.crop_points)?;
+        let (crop_box, k_crop) = self.geometry.crop(k_in, pose)?;
+        Ok((points_uv, crop_box, k_crop))
+    }
+
+    /// The roi_align crop of the observation (docs/spec.md 4.3).
+    fn roi_crop(&self, obs: &Observation<T>, crop_box: &CropBox<T>) -> Result<Tensor<T>> {
+        let cfg = &self.geometry.config;
+        roi_align(
+            &obs.image,
+            &crop_box.crop_box,
+            cfg.net_h,
+            cfg.net_w,
+            SAMPLING_RATIO,
+        )
     }
 
     /// Render (docs/spec.md 4.4) at the crop intrinsics.
@@ -633,9 +650,22 @@ impl<T: Real + IntoDumpData> Pipeline<T> {
         let n = |t: IterTensor| Name::Iter(index, t);
         d.pose(n(IterTensor::TcoIn), &pose);
         d.k(n(IterTensor::KIn), &k_in);
-        let c = self
-            .crop_stage(obs, &k_in, &pose)
+        // The crop's geometry first; then the roi_align crop and the render
+        // (which needs only `K_crop`) side by side. Errors are reported as
+        // in sequence: the crop's first, then the render's.
+        let (points_uv, crop_box, k_crop) = self
+            .crop_geometry(&k_in, &pose)
             .map_err(|e| (Step::Crop, e))?;
+        let (crop, render) = rayon::join(
+            || self.roi_crop(obs, &crop_box),
+            || self.render_stage(&k_crop, &pose),
+        );
+        let c = CropStage {
+            points_uv,
+            crop_box,
+            k_crop,
+            crop: crop.map_err(|e| (Step::Crop, e))?,
+        };
         d.push(
             &iter_name(index, IterTensor::PointsUv),
             &[c.points_uv.len(), 2],
@@ -644,9 +674,7 @@ impl<T: Real + IntoDumpData> Pipeline<T> {
         d.bbox(n(IterTensor::BoxRender), &c.crop_box.render_box);
         d.bbox(n(IterTensor::BoxCrop), &c.crop_box.crop_box);
         d.k(n(IterTensor::KCropIn), &c.k_crop);
-        let render = self
-            .render_stage(&c.k_crop, &pose)
-            .map_err(|e| (Step::Render, e))?;
+        let render = render.map_err(|e| (Step::Render, e))?;
         let net_input = stack_input(&c.crop, &render).map_err(|e| (Step::Render, e))?;
         if self.dump_level >= DumpLevel::Images {
             d.push(&iter_name(index, IterTensor::Crop), c.crop.shape(), || {
