@@ -66,14 +66,26 @@ def rust_cpu_ms(cmd, env, repeat):
     return (run(repeat) - run(0)) * 1e3 / repeat
 
 
-def rust_forward(a, cmd, env):
-    """(min, median) ms of one `focalpose forward --repeat` run."""
-    p = subprocess.run(cmd + ["--repeat", str(a.repeat)], env=env, capture_output=True, text=True)
-    line = [l for l in p.stderr.splitlines() if l.startswith("forward_ms")]
+def rust_timing(cmd, env, prefix):
+    """(min, median) ms from the `<prefix> min=.. median=..` line a
+    `focalpose ... --repeat` run prints to stderr."""
+    p = subprocess.run(cmd, env=env, capture_output=True, text=True)
+    line = [l for l in p.stderr.splitlines() if l.startswith(prefix)]
     if not line:
-        raise RuntimeError("rust forward failed: " + p.stderr)
+        raise RuntimeError(f"{cmd[1]} failed: " + p.stderr)
     kv = dict(t.split("=") for t in line[0].split()[1:])
     return float(kv["min"]), float(kv["median"])
+
+
+def rust_forward(a, cmd, env):
+    """(min, median) ms of one `focalpose forward --repeat` run."""
+    return rust_timing(cmd + ["--repeat", str(a.repeat)], env, "forward_ms")
+
+
+def summarize(runs):
+    """Per runtime: min of the per-round minima, median of the per-round
+    medians."""
+    return {k: (min(r[0] for r in v), sorted(r[1] for r in v)[len(v) // 2]) for k, v in runs.items()}
 
 
 def interleaved(a, d, sess, xn, sd, gflop, h, w):
@@ -99,7 +111,7 @@ def interleaved(a, d, sess, xn, sd, gflop, h, w):
     os.system("uptime")
     print(f"shape 1x6x{h}x{w}, {a.threads} threads, {gflop:.2f} GFLOP, {a.rounds} rounds x {a.repeat} runs, "
           f"interleaved")
-    res = {k: (min(r[0] for r in v), sorted(r[1] for r in v)[len(v) // 2]) for k, v in runs.items()}
+    res = summarize(runs)
     ref = res["onnxruntime"]
     for k, (mn, md) in res.items():
         print(f"{k:>16}: min {mn:8.2f} ms  median {md:8.2f} ms  {gflop / mn * 1e3:7.1f} GFLOP/s (at min)  "
@@ -181,16 +193,11 @@ def render_baseline(a):
             runs["pybullet tinyrenderer (1 thread)"].append(timeit(pybullet_render, a.repeat))
             for th, key in ((1, "focalpose 1 thread"), (2, "focalpose 2 threads")):
                 env = dict(os.environ, RAYON_NUM_THREADS=str(th))
-                p = subprocess.run(cmd, env=env, capture_output=True, text=True)
-                line = [l for l in p.stderr.splitlines() if l.startswith("render_ms")]
-                if not line:
-                    raise RuntimeError("focalpose render failed: " + p.stderr)
-                kv = dict(x.split("=") for x in line[0].split()[1:])
-                runs[key].append((float(kv["min"]), float(kv["median"])))
+                runs[key].append(rust_timing(cmd, env, "render_ms"))
         os.system("uptime")
         print(f"render {w}x{h}, {ntri} triangles (textured UV sphere of benches/render.rs), "
               f"{rounds} rounds x {a.repeat} runs, interleaved; pybullet API {pb.getAPIVersion()}")
-        res = {k: (min(r[0] for r in v), sorted(r[1] for r in v)[len(v) // 2]) for k, v in runs.items()}
+        res = summarize(runs)
         ref = res["pybullet tinyrenderer (1 thread)"]
         for k, (mn, md) in res.items():
             print(f"{k:>34}: min {mn:8.2f} ms  median {md:8.2f} ms  "

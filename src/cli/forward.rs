@@ -71,22 +71,9 @@ fn run_net<T: Real>(
 ) -> Result<Vec<(String, AnyTensor)>> {
     let net = FocalPoseNet::<T>::from_state_dict(cfg, sd).map_err(|e| sd.explain(weights, e))?;
     let out = net.forward(x, taps)?;
-    if repeat > 0 {
-        let mut ms: Vec<f64> = (0..repeat)
-            .map(|_| {
-                let t0 = std::time::Instant::now();
-                let _ = net.forward(x, false);
-                t0.elapsed().as_secs_f64() * 1e3
-            })
-            .collect();
-        ms.sort_by(|a, b| a.total_cmp(b));
-        eprintln!(
-            "forward_ms min={:.2} median={:.2} threads={}",
-            ms[0],
-            ms[ms.len() / 2],
-            rayon::current_num_threads()
-        );
-    }
+    super::print_timing("forward_ms", repeat, || {
+        let _ = net.forward(x, false);
+    });
     let mut v = vec![
         ("outputs".to_string(), wrap(out.outputs)),
         ("features".to_string(), wrap(out.features)),

@@ -52,6 +52,28 @@ pub mod parsers {
 }
 
 /// Parse the arguments, run, and return the exit status.
+/// Time `repeat` calls of `f` and print `<name> min=.. median=.. threads=..`
+/// (milliseconds) to stderr: the `--repeat` line of `forward` and `render`.
+fn print_timing(name: &str, repeat: usize, mut f: impl FnMut()) {
+    if repeat == 0 {
+        return;
+    }
+    let mut ms: Vec<f64> = (0..repeat)
+        .map(|_| {
+            let t0 = std::time::Instant::now();
+            f();
+            t0.elapsed().as_secs_f64() * 1e3
+        })
+        .collect();
+    ms.sort_by(|a, b| a.total_cmp(b));
+    eprintln!(
+        "{name} min={:.2} median={:.2} threads={}",
+        ms[0],
+        ms[ms.len() / 2],
+        rayon::current_num_threads()
+    );
+}
+
 pub fn main() -> i32 {
     // A malformed FOCALPOSE_LIMITS is bad input (exit 2), not a silent
     // fallback to the defaults.

@@ -181,22 +181,10 @@ fn execute(a: &RenderArgs) -> Result<RenderOutput> {
     let mesh = Mesh::load_obj(&a.mesh, &opts)?;
     let r = Renderer::new(Arc::new(mesh))?;
     let out = r.render(&rp)?;
-    if a.repeat > 0 {
-        let mut ms = Vec::with_capacity(a.repeat);
-        for _ in 0..a.repeat {
-            let t0 = std::time::Instant::now();
-            let again = r.render(&rp)?;
-            ms.push(t0.elapsed().as_secs_f64() * 1e3);
-            std::hint::black_box(again);
-        }
-        ms.sort_by(|a, b| a.total_cmp(b));
-        eprintln!(
-            "render_ms min={:.2} median={:.2} threads={}",
-            ms[0],
-            ms[ms.len() / 2],
-            rayon::current_num_threads()
-        );
-    }
+    // the parameters were validated by the first render: these cannot fail
+    super::print_timing("render_ms", a.repeat, || {
+        std::hint::black_box(r.render(&rp).ok());
+    });
     write_outputs(a, &out)?;
     Ok(out)
 }

@@ -246,7 +246,7 @@ impl Renderer {
                 continue;
             }
             let n = &self.nodes[ni as usize];
-            let mut any = 0;
+            let mut any = 0u32;
             for r in 0..PACKET {
                 masks[r] = Self::node4_bound::<KX, KY, KZ>(&rays[r], n, best_t[r], &mut lo[r]);
                 any |= masks[r];
@@ -260,19 +260,7 @@ impl Renderer {
                     }
                 }
             }
-            let mut order = [0usize; LANES];
-            let mut k = 0;
-            while any != 0 {
-                let l = any.trailing_zeros() as usize;
-                any &= any - 1;
-                let mut j = k;
-                while j > 0 && plo[order[j - 1]] > plo[l] {
-                    order[j] = order[j - 1];
-                    j -= 1;
-                }
-                order[j] = l;
-                k += 1;
-            }
+            let (order, k) = nearest_first(any, &plo);
             let first_push = stack.len();
             for &l in &order[..k] {
                 let c = n.count[l];
@@ -282,14 +270,8 @@ impl Renderer {
                         if masks[r] >> l & 1 == 0 || lo[r][l] > best_t[r] {
                             continue;
                         }
-                        for tri in &self.tris[s..s + c as usize] {
-                            if let Some(h) = intersect::<KX, KY, KZ>(&rays[r], &tri.v, tri.id) {
-                                if better(&h, &best[r]) {
-                                    best_t[r] = h.t;
-                                    best[r] = Some(h);
-                                }
-                            }
-                        }
+                        let leaf = &self.tris[s..s + c as usize];
+                        test_leaf::<KX, KY, KZ>(&rays[r], leaf, &mut best[r], &mut best_t[r]);
                     }
                 } else {
                     stack.push((n.child[l], plo[l]));
@@ -319,22 +301,10 @@ impl Renderer {
                 continue;
             }
             let n = &self.nodes[ni as usize];
-            let mut mask = Self::node4_bound::<KX, KY, KZ>(ray, n, best_t, &mut lo);
+            let mask = Self::node4_bound::<KX, KY, KZ>(ray, n, best_t, &mut lo);
             // Lanes nearest first: leaves are tested at once, inner lanes
             // pushed so that the nearest is popped first.
-            let mut order = [0usize; LANES];
-            let mut k = 0;
-            while mask != 0 {
-                let l = mask.trailing_zeros() as usize;
-                mask &= mask - 1;
-                let mut j = k;
-                while j > 0 && lo[order[j - 1]] > lo[l] {
-                    order[j] = order[j - 1];
-                    j -= 1;
-                }
-                order[j] = l;
-                k += 1;
-            }
+            let (order, k) = nearest_first(mask, &lo);
             let first_push = stack.len();
             for &l in &order[..k] {
                 if lo[l] > best_t {
@@ -343,14 +313,8 @@ impl Renderer {
                 let c = n.count[l];
                 if c > 0 {
                     let s = n.child[l] as usize;
-                    for tri in &self.tris[s..s + c as usize] {
-                        if let Some(h) = intersect::<KX, KY, KZ>(ray, &tri.v, tri.id) {
-                            if better(&h, &best) {
-                                best_t = h.t;
-                                best = Some(h);
-                            }
-                        }
-                    }
+                    let leaf = &self.tris[s..s + c as usize];
+                    test_leaf::<KX, KY, KZ>(ray, leaf, &mut best, &mut best_t);
                 } else {
                     stack.push((n.child[l], lo[l]));
                 }
@@ -359,6 +323,45 @@ impl Renderer {
             stack[first_push..].reverse();
         }
         best
+    }
+}
+
+/// The lanes set in `mask`, ordered by `lo` (ascending, lowest lane first
+/// on ties), and their number.
+#[inline(always)]
+fn nearest_first(mut mask: u32, lo: &[f64; LANES]) -> ([usize; LANES], usize) {
+    let mut order = [0usize; LANES];
+    let mut k = 0;
+    while mask != 0 {
+        let l = mask.trailing_zeros() as usize;
+        mask &= mask - 1;
+        let mut j = k;
+        while j > 0 && lo[order[j - 1]] > lo[l] {
+            order[j] = order[j - 1];
+            j -= 1;
+        }
+        order[j] = l;
+        k += 1;
+    }
+    (order, k)
+}
+
+/// Test `ray` against every triangle of a leaf, keeping the least `(t, id)`
+/// in `best` and its `t` in `best_t`.
+#[inline(always)]
+fn test_leaf<const KX: usize, const KY: usize, const KZ: usize>(
+    ray: &Ray,
+    leaf: &[Tri],
+    best: &mut Option<Hit>,
+    best_t: &mut f64,
+) {
+    for tri in leaf {
+        if let Some(h) = intersect::<KX, KY, KZ>(ray, &tri.v, tri.id) {
+            if better(&h, best) {
+                *best_t = h.t;
+                *best = Some(h);
+            }
+        }
     }
 }
 
