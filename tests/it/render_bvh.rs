@@ -194,7 +194,9 @@ fn check_bvh_eq_brute(mesh: Mesh, ps: &[RenderParams], what: &str) -> usize {
     for (k, p) in ps.iter().enumerate() {
         let a = r.render(p).unwrap();
         let b = r.render_brute_force(p).unwrap();
-        assert_bits_equal(&a, &b, &format!("{what} pose {k}"));
+        assert_bits_equal(&a, &b, &format!("{what} pose {k} (rasteriser)"));
+        let c = r.render_ray_cast(p).unwrap();
+        assert_bits_equal(&c, &b, &format!("{what} pose {k} (ray caster)"));
         hits += a.hit_count();
     }
     hits
@@ -540,4 +542,166 @@ fn bvh_equals_brute_force_on_the_demo_meshes() {
         let hits = check_bvh_eq_brute(mesh, &ps, obj);
         assert!(hits > 500, "{obj}: {hits}");
     }
+}
+
+/// The rasteriser tests a triangle only inside the image bounds of its
+/// camera-space region (raster.rs): scenes at the edges of those bounds must
+/// still equal brute force. A drifted rotation (the rays use `R^T`, the
+/// bounds its inverse), large pixel offsets, extreme focal lengths, large
+/// coordinates (wide rounding slack, and beyond it the ray-caster fallback),
+/// triangles through the near plane and behind the camera, and pixel
+/// centres exactly on projected vertices.
+#[test]
+fn rasteriser_equals_brute_force_at_its_bounds() {
+    let mut rng = Rng(23);
+    let mut tris = Vec::new();
+    for _ in 0..150 {
+        let c = [
+            rng.range(-0.3, 0.3),
+            rng.range(-0.3, 0.3),
+            rng.range(-0.3, 0.3),
+        ];
+        let s = rng.range(0.02, 0.2);
+        let mut t = [[0.0; 3]; 3];
+        for v in &mut t {
+            *v = [0, 1, 2].map(|k| c[k] + s * rng.range(-1.0, 1.0));
+        }
+        tris.push(t);
+    }
+    let mesh = soup(&tris);
+    let (h, w) = (36, 52);
+    let base = random_rot(&mut rng);
+    // 1. drifted rotations: R (I + e S), S symmetric, |R R^T - I| ~ 8e-3
+    let mut ps = Vec::new();
+    for e in [4e-3, -4e-3] {
+        let s = [[1.0, 0.3, -0.2], [0.3, -0.5, 0.4], [-0.2, 0.4, 0.8]];
+        let d = [0, 1, 2].map(|i| [0, 1, 2].map(|j| (i == j) as u8 as f64 + e * s[i][j]));
+        ps.push(params(
+            h,
+            w,
+            45.0,
+            mat_mul(&base, &d),
+            [0.02, -0.01, 1.1],
+            [0.0, 0.0],
+        ));
+    }
+    // 2. large pixel offsets, the principal point moved with them
+    for off in [[1e5, -3e5], [-7.25e5, 0.5]] {
+        let mut p = params(h, w, 45.0, base, [0.0, 0.0, 1.0], off);
+        p.k.cx += off[0];
+        p.k.cy += off[1];
+        ps.push(p);
+    }
+    // 3. extreme focal lengths: everything in view, or a sliver of a degree
+    ps.push(params(h, w, 1e-6, base, [0.0, 0.0, 1.0], [0.0, 0.0]));
+    ps.push(params(h, w, 2e3, base, [0.0, 0.0, 1.0], [0.0, 0.0]));
+    ps.push(params(h, w, 1e9, base, [0.0, 0.0, 1.0], [0.5, 0.5]));
+    // 4. the near plane through the soup, the camera inside it
+    for z in [0.0, 0.01, 0.1] {
+        ps.push(params(
+            h,
+            w,
+            20.0,
+            random_rot(&mut rng),
+            [0.0, 0.0, z],
+            [0.0, 0.0],
+        ));
+    }
+    let hits = check_bvh_eq_brute(mesh.clone(), &ps, "raster bounds");
+    assert!(hits > 3000, "raster bounds: {hits}");
+
+    // 5. large coordinates: the soup moved 1e7 m (slack 2e-4 m) and 1e9 m
+    //    (slack beyond NEAR / 4: ray-caster fallback), the camera with it
+    for shift in [1e7, 1e9] {
+        let moved: Vec<[[f64; 3]; 3]> = tris
+            .iter()
+            .map(|t| t.map(|v| [v[0] + shift, v[1] - shift, v[2] + 0.5 * shift]))
+            .collect();
+        let s = [shift, -shift, 0.5 * shift];
+        let r = base;
+        // t = t0 - R s puts the moved soup where the original was
+        let rs = [0, 1, 2].map(|i| r[i][0] * s[0] + r[i][1] * s[1] + r[i][2] * s[2]);
+        let t = [0.01 - rs[0], -0.02 - rs[1], 1.2 - rs[2]];
+        let ps = vec![
+            params(h, w, 45.0, r, t, [0.0, 0.0]),
+            params(h, w, 45.0, r, t, [0.5, 0.5]),
+        ];
+        let hits = check_bvh_eq_brute(soup(&moved), &ps, &format!("shift {shift:e}"));
+        assert!(hits > 500, "shift {shift:e}: {hits}");
+    }
+
+    // 6. a grid whose vertices project exactly onto pixel centres (z = 1,
+    //    f = 64, step 1/16 = 4 px), with the pixels shifted by whole pixels
+    let mut grid = Vec::new();
+    let g = |i: i32| i as f64 / 16.0;
+    for j in -5..5 {
+        for i in -6..6 {
+            let (a, b, c, d) = (
+                [g(i), g(j), 0.0],
+                [g(i + 1), g(j), 0.0],
+                [g(i + 1), g(j + 1), 0.0],
+                [g(i), g(j + 1), 0.0],
+            );
+            grid.push([a, b, c]);
+            grid.push([a, c, d]);
+        }
+    }
+    let id = focalpose::geometry::identity::<f64>();
+    let k = Intrinsics::new(64.0, 64.0, 26.0, 18.0);
+    let ps: Vec<RenderParams> = [[0.0, 0.0], [1.0, -2.0], [0.5, 0.0]]
+        .into_iter()
+        .map(|off| RenderParams::new(h, w, k, Pose::new(id, [0.0, 0.0, 1.0]), off))
+        .collect();
+    let hits = check_bvh_eq_brute(soup(&grid), &ps, "pixel-centre grid");
+    assert!(hits > 1000, "pixel-centre grid: {hits}");
+
+    // 7. fans of triangles around vertices placed on pixel rays at random
+    //    poses: the ray meets the shared vertex up to rounding, several fan
+    //    triangles accept it at nearly equal t, and the projected vertex
+    //    lands within rounding of the pixel centre (on either side), so
+    //    bounds without their rounding margins drop the winner
+    let mut fans = Vec::new();
+    let mut ps = Vec::new();
+    for _ in 0..6 {
+        let r = random_rot(&mut rng);
+        let p = params(
+            h,
+            w,
+            rng.range(30.0, 90.0),
+            r,
+            [0.01, -0.02, 0.0],
+            [0.0, 0.0],
+        );
+        let start = fans.len();
+        for _ in 0..25 {
+            let (row, col) = (
+                (rng.next() % h as u64) as f64,
+                (rng.next() % w as u64) as f64,
+            );
+            let dc = [(col - p.k.cx) / p.k.fx, (row - p.k.cy) / p.k.fy, 1.0];
+            let tz = rng.range(0.5, 2.0);
+            // object point of camera point tz dc: R^T (tz dc - t)
+            let q = [tz * dc[0] - 0.01, tz * dc[1] + 0.02, tz * dc[2]];
+            let v = [0, 1, 2].map(|i| r[0][i] * q[0] + r[1][i] * q[1] + r[2][i] * q[2]);
+            let k = 7;
+            let ring: Vec<[f64; 3]> = (0..k)
+                .map(|j| {
+                    let a =
+                        2.0 * std::f64::consts::PI * (j as f64 + rng.range(0.0, 0.5)) / k as f64;
+                    let e = [0.004 * a.cos(), 0.004 * a.sin(), rng.range(-0.002, 0.002)];
+                    [0, 1, 2].map(|i| v[i] + r[0][i] * e[0] + r[1][i] * e[1] + r[2][i] * e[2])
+                })
+                .collect();
+            for j in 0..k {
+                fans.push([v, ring[j], ring[(j + 1) % k]]);
+            }
+        }
+        ps.push((start, p));
+    }
+    let mut on_vertex = 0;
+    for (start, p) in ps {
+        let n = check_bvh_eq_brute(soup(&fans[start..start + 175]), &[p], "fans");
+        on_vertex += n;
+    }
+    assert!(on_vertex > 100, "fans: {on_vertex}");
 }

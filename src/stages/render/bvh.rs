@@ -29,12 +29,12 @@ pub(super) struct Node {
 /// A triangle in leaf order.
 #[derive(Debug, Clone, Copy)]
 pub(super) struct Tri {
-    v: [[f64; 3]; 3],
-    id: u32,
+    pub(super) v: [[f64; 3]; 3],
+    pub(super) id: u32,
 }
 
 /// Lanes of a [`Node4`].
-const LANES: usize = 4;
+pub(super) const LANES: usize = 4;
 
 /// `Node4::count` of an unused lane.
 const EMPTY: u32 = u32::MAX;
@@ -44,17 +44,17 @@ const EMPTY: u32 = u32::MAX;
 #[derive(Debug, Clone, Copy)]
 pub(super) struct Node4 {
     /// `min[axis][lane]`.
-    min: [[f64; LANES]; 3],
+    pub(super) min: [[f64; LANES]; 3],
     /// `max[axis][lane]`.
-    max: [[f64; LANES]; 3],
+    pub(super) max: [[f64; LANES]; 3],
     /// Inner lane: index of the child `Node4`. Leaf lane: first entry in
     /// `Renderer::tris`.
-    child: [u32; LANES],
+    pub(super) child: [u32; LANES],
     /// 0 for an inner lane, [`EMPTY`] for an unused one, else the number of
     /// triangles of the leaf.
-    count: [u32; LANES],
+    pub(super) count: [u32; LANES],
     /// Bit `l` set iff lane `l` is used.
-    used: u32,
+    pub(super) used: u32,
 }
 
 /// The three vertices of `tri`, in the file's order.
@@ -329,7 +329,7 @@ impl Renderer {
 /// The lanes set in `mask`, ordered by `lo` (ascending, lowest lane first
 /// on ties), and their number.
 #[inline(always)]
-fn nearest_first(mut mask: u32, lo: &[f64; LANES]) -> ([usize; LANES], usize) {
+pub(super) fn nearest_first(mut mask: u32, lo: &[f64; LANES]) -> ([usize; LANES], usize) {
     let mut order = [0usize; LANES];
     let mut k = 0;
     while mask != 0 {

@@ -1,8 +1,12 @@
 //! The reference renderer, SPEC 4.4: one ray per pixel, closest hit by a
 //! watertight ray-triangle test (Woop, Benthin, Wald 2013) in `f64` in object
 //! space, two-sided, ties to the lowest triangle id, `near <= t <= far`;
-//! shading v1; `u8` quantisation. An `obvhs` BVH only enumerates candidate
-//! triangles; the result equals [`Renderer::render_brute_force`] bit for bit.
+//! shading v1; `u8` quantisation. The primary rays' hits are found by
+//! rasterising (`raster.rs`: each triangle tested at the pixels its
+//! camera-space region can project to, BVH lanes culled by the band and by
+//! nearer hits), sub-samples by the BVH ray caster (`bvh.rs`); both only
+//! choose which (ray, triangle) pairs to test, and the result equals
+//! [`Renderer::render_brute_force`] bit for bit.
 //!
 //! # Exact definition (what a port implements)
 //!
@@ -53,9 +57,11 @@
 //! Rays traced together in a packet (`bvh.rs`) keep this per ray: a node is
 //! skipped only when every ray of the packet may skip it, and a ray tests a
 //! leaf's triangles only when its own box test of the leaf passed, so each
-//! ray tests at least the triangles its single-ray traversal tests.
+//! ray tests at least the triangles its single-ray traversal tests. The
+//! rasteriser's bounds and why they are rigorous are in `raster.rs`.
 
 mod bvh;
+mod raster;
 mod ray;
 mod shade;
 
@@ -73,7 +79,7 @@ use crate::io::safetensors::{serialize, Data, NamedTensor};
 use crate::{Error, Result};
 
 use bvh::{build_bvh, tri_vertices, Node4, Tri};
-use ray::{Hit, Ray};
+use ray::{Hit, Ray, RayGen};
 use shade::normal_of;
 
 /// Near limit of visible depth (metres).
@@ -302,6 +308,22 @@ pub struct Renderer {
     tris: Vec<Tri>,
     /// Unit geometric normal per triangle id (`None`: degenerate).
     normals: Vec<Option<[f64; 3]>>,
+    /// Largest `|coordinate|` of a vertex (the rasteriser's rounding scale).
+    max_abs_coord: f64,
+    /// Per entry of `tris`: its vertex indices and triangle id (what the
+    /// rasteriser reads per triangle: 16 bytes, not the 80 of a `Tri`).
+    leaf_ix: Vec<[u32; 4]>,
+}
+
+/// How the primary rays' hits are found (all give the same bits).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Visibility {
+    /// Rasterised with BVH culling (`raster.rs`).
+    Raster,
+    /// The BVH ray caster (`bvh.rs`).
+    RayCast,
+    /// Every triangle for every ray (the definition).
+    BruteForce,
 }
 
 impl std::fmt::Debug for Renderer {
@@ -338,11 +360,25 @@ impl Renderer {
             .filter(|&i| normals[i as usize].is_some())
             .collect();
         let (nodes, tris) = build_bvh(&mesh, &live);
+        let max_abs_coord = mesh
+            .positions
+            .iter()
+            .flatten()
+            .fold(0.0f64, |a, x| a.max(x.abs()));
+        let leaf_ix = tris
+            .iter()
+            .map(|t| {
+                let [a, b, c] = mesh.triangles[t.id as usize];
+                [a, b, c, t.id]
+            })
+            .collect();
         Ok(Renderer {
             mesh,
             nodes,
             tris,
             normals,
+            max_abs_coord,
+            leaf_ix,
         })
     }
 
@@ -361,89 +397,122 @@ impl Renderer {
         self.nodes.len()
     }
 
-    /// Render with the BVH (parallel over rows; bitwise independent of the
-    /// thread count).
+    /// Render (parallel over bands of rows; bitwise independent of the
+    /// thread count). The primary rays' hits come from the rasteriser
+    /// (`raster.rs`: triangle by triangle, the BVH culling), sub-samples
+    /// from the BVH ray caster; both equal [`Renderer::render_brute_force`].
     pub fn render(&self, p: &RenderParams) -> Result<RenderOutput> {
-        self.render_with(p, false)
+        self.render_with(p, Visibility::Raster)
+    }
+
+    /// Render with the BVH ray caster for every ray (the renderer before
+    /// the rasteriser; the same bits; for cross-checks and benchmarks).
+    pub fn render_ray_cast(&self, p: &RenderParams) -> Result<RenderOutput> {
+        self.render_with(p, Visibility::RayCast)
     }
 
     /// Render by testing every triangle for every ray: the definition the
     /// BVH path must equal bit for bit (slow; for tests).
     pub fn render_brute_force(&self, p: &RenderParams) -> Result<RenderOutput> {
-        self.render_with(p, true)
+        self.render_with(p, Visibility::BruteForce)
     }
 
-    fn render_with(&self, p: &RenderParams, brute: bool) -> Result<RenderOutput> {
+    /// The closest hits of one row's primary rays by the BVH ray caster,
+    /// traced in packets of `PACKET` neighbours (the same hits, bvh.rs).
+    fn ray_cast_row(&self, rays: &[Ray], hits: &mut Vec<Option<Hit>>, stack: &mut Vec<(u32, f64)>) {
+        let mut col = 0;
+        while col < rays.len() {
+            if let Some(packet) = rays.get(col..col + bvh::PACKET) {
+                let packet: &[Ray; bvh::PACKET] = packet.try_into().expect("PACKET rays");
+                if let Some(hs) = self.closest_bvh_packet(packet, stack) {
+                    hits.extend(hs);
+                    col += bvh::PACKET;
+                    continue;
+                }
+            }
+            hits.push(self.closest_bvh(&rays[col], stack));
+            col += 1;
+        }
+    }
+
+    fn render_with(&self, p: &RenderParams, vis: Visibility) -> Result<RenderOutput> {
         p.validate()?;
         let (h, w) = (p.height, p.width);
         let r = &p.pose.r;
         let q = mat_t_vec(r, &p.pose.t);
         let o = [-q[0], -q[1], -q[2]];
-        let k = p.k;
         let s = p.supersample;
         let sub: Vec<f64> = (0..s).map(|i| (i as f64 + 0.5) / s as f64 - 0.5).collect();
-        let ray_at = |x: f64, y: f64| {
-            let dc = [(x - k.cx) / k.fx, (y - k.cy) / k.fy, 1.0];
-            Ray::new(o, mat_t_vec(r, &dc))
+        let gen = RayGen {
+            o,
+            r: *r,
+            k: p.k,
+            offset: p.offset,
         };
-        // Every output array written in place, row by row (no per-pixel
+        // the rasteriser's frame (None: ray cast, see raster.rs)
+        let frame = match vis {
+            Visibility::Raster => self.raster_frame(p, o),
+            _ => None,
+        };
+        let brute = vis == Visibility::BruteForce;
+        // Every output array written in place, band by band (no per-pixel
         // staging buffer to fill and copy).
+        let band = raster::BAND;
         let mut rgb = vec![0u8; 3 * h * w];
         let mut depth = vec![0.0f64; h * w];
         let mut triangle_id = vec![NO_HIT; h * w];
         let mut barycentric = vec![[0.0f64; 2]; h * w];
-        rgb.par_chunks_mut(3 * w)
-            .zip(depth.par_chunks_mut(w))
-            .zip(triangle_id.par_chunks_mut(w))
-            .zip(barycentric.par_chunks_mut(w))
+        rgb.par_chunks_mut(3 * w * band)
+            .zip(depth.par_chunks_mut(w * band))
+            .zip(triangle_id.par_chunks_mut(w * band))
+            .zip(barycentric.par_chunks_mut(w * band))
             .enumerate()
-            .for_each(|(row, (((rgb, depth), ids), bary))| {
+            .for_each(|(b, (((rgb, depth), ids), bary))| {
+                let r0 = b * band;
+                let n = depth.len();
                 let mut stack = Vec::with_capacity(64);
-                let y = row as f64 + p.offset[1];
-                // The row's primary rays, then (BVH) their hits, traced in
-                // packets of PACKET neighbours (the same hits, bvh.rs).
-                let rays: Vec<Ray> = (0..w)
-                    .map(|col| ray_at(col as f64 + p.offset[0], y))
-                    .collect();
-                let mut hits: Vec<Option<Hit>> = Vec::new();
-                if !brute {
-                    hits.reserve(w);
-                    let mut col = 0;
-                    while col < w {
-                        if let Some(packet) = rays.get(col..col + bvh::PACKET) {
-                            let packet: &[Ray; bvh::PACKET] =
-                                packet.try_into().expect("PACKET rays");
-                            if let Some(hs) = self.closest_bvh_packet(packet, &mut stack) {
-                                hits.extend(hs);
-                                col += bvh::PACKET;
-                                continue;
-                            }
+                // The band's primary rays (row-major; the rasteriser builds
+                // those it tests, which include every hit pixel's), then
+                // their hits.
+                let mut rays: Vec<Option<Ray>> = Vec::new();
+                let mut hits: Vec<Option<Hit>> = Vec::with_capacity(n);
+                if let (Some(f), false) = (&frame, brute) {
+                    rays.resize(n, None);
+                    hits.resize(n, None);
+                    self.raster_band(f, &gen, r0, &mut rays, &mut hits);
+                } else {
+                    rays.extend((0..n).map(|i| Some(gen.pixel(r0 + i / w, i % w))));
+                    let all = rays.iter().map(|ray| ray.expect("built"));
+                    if brute {
+                        hits.extend(all.map(|ray| self.closest_brute(&ray)));
+                    } else {
+                        let all: Vec<Ray> = all.collect();
+                        for row in all.chunks(w) {
+                            self.ray_cast_row(row, &mut hits, &mut stack);
                         }
-                        hits.push(self.closest_bvh(&rays[col], &mut stack));
-                        col += 1;
                     }
                 }
-                let mut closest = |ray: &Ray| {
+                let closest = |ray: &Ray, stack: &mut Vec<(u32, f64)>| {
                     if brute {
                         self.closest_brute(ray)
                     } else {
-                        self.closest_bvh(ray, &mut stack)
+                        self.closest_bvh(ray, stack)
                     }
                 };
-                for (col, ray) in rays.iter().enumerate() {
-                    let x = col as f64 + p.offset[0];
-                    let hit = match hits.get(col) {
-                        Some(&h) => h,
-                        None => closest(ray),
-                    };
+                for (i, hit) in hits.iter().enumerate() {
                     let c = if s == 1 {
-                        self.shade(ray, &hit)
+                        match (hit, &rays[i]) {
+                            (Some(_), Some(ray)) => self.shade(ray, hit),
+                            _ => [0.0; 3],
+                        }
                     } else {
+                        let x = (i % w) as f64 + p.offset[0];
+                        let y = (r0 + i / w) as f64 + p.offset[1];
                         let mut acc = [0.0f64; 3];
                         for &sj in &sub {
                             for &si in &sub {
-                                let sray = ray_at(x + si, y + sj);
-                                let sh = closest(&sray);
+                                let sray = gen.at(x + si, y + sj);
+                                let sh = closest(&sray, &mut stack);
                                 let c = self.shade(&sray, &sh);
                                 acc = [acc[0] + c[0], acc[1] + c[1], acc[2] + c[2]];
                             }
@@ -451,12 +520,12 @@ impl Renderer {
                         let n = (s * s) as f64;
                         [acc[0] / n, acc[1] / n, acc[2] / n]
                     };
-                    rgb[3 * col..3 * col + 3].copy_from_slice(&c.map(quantize));
+                    rgb[3 * i..3 * i + 3].copy_from_slice(&c.map(quantize));
                     // empty pixels keep depth 0, NO_HIT and [0, 0]
                     if let Some(hh) = hit {
-                        depth[col] = hh.t;
-                        ids[col] = hh.id;
-                        bary[col] = [hh.v / hh.det, hh.w / hh.det];
+                        depth[i] = hh.t;
+                        ids[i] = hh.id;
+                        bary[i] = [hh.v / hh.det, hh.w / hh.det];
                     }
                 }
             });

@@ -50,6 +50,33 @@ impl Ray {
     }
 }
 
+/// The primary rays of a render: pixel `(r, c)` with sub-sample offset
+/// `(sx, sy)` casts `Ray::new(o, R^T d_cam)` with `d_cam = ((x - cx) / fx,
+/// (y - cy) / fy, 1)`, `x = (c + ox) + sx`, `y = (r + oy) + sy`.
+#[derive(Debug, Clone, Copy)]
+pub(super) struct RayGen {
+    pub(super) o: [f64; 3],
+    pub(super) r: [[f64; 3]; 3],
+    pub(super) k: crate::base::geometry::Intrinsics<f64>,
+    pub(super) offset: [f64; 2],
+}
+
+impl RayGen {
+    /// The ray through image point `(x, y)`.
+    #[inline]
+    pub(super) fn at(&self, x: f64, y: f64) -> Ray {
+        let k = &self.k;
+        let dc = [(x - k.cx) / k.fx, (y - k.cy) / k.fy, 1.0];
+        Ray::new(self.o, crate::base::geometry::mat_t_vec(&self.r, &dc))
+    }
+
+    /// The primary ray of pixel `(row, col)`.
+    #[inline]
+    pub(super) fn pixel(&self, row: usize, col: usize) -> Ray {
+        self.at(col as f64 + self.offset[0], row as f64 + self.offset[1])
+    }
+}
+
 /// A hit: `t`, the edge functions and their sum.
 #[derive(Debug, Clone, Copy)]
 pub(super) struct Hit {

@@ -72,7 +72,39 @@ pub fn quantize(c: f64) -> u8 {
     } else {
         0.0
     };
-    (255.0 * c + 0.5).floor() as u8
+    // `as` truncates toward zero: the floor of this non-negative value
+    (255.0 * c + 0.5) as u8
+}
+
+/// `x.floor()` (the same value, sign of zero included), without a libm call
+/// in the common range.
+#[inline]
+fn floor(x: f64) -> f64 {
+    if x.abs() < 4503599627370496.0 {
+        // |x| < 2^52: the truncation is exact in i64 and back
+        let t = x as i64 as f64;
+        if t > x {
+            t - 1.0
+        } else if t == x {
+            x
+        } else {
+            t
+        }
+    } else {
+        x.floor()
+    }
+}
+
+/// `x.rem_euclid(n)` of an integer-valued `x` (as the texture wrap uses it),
+/// by integer arithmetic in the common range (the same value: both are
+/// exact).
+#[inline]
+fn wrap(x: f64, n: usize) -> usize {
+    if x.abs() < 4503599627370496.0 {
+        (x as i64).rem_euclid(n as i64) as usize
+    } else {
+        x.rem_euclid(n as f64) as usize
+    }
 }
 
 /// Bilinear `map_Kd` lookup at OBJ texture coordinates `(u, v)` (module doc:
@@ -81,14 +113,14 @@ pub fn sample_bilinear(tex: &Picture, u: f64, v: f64) -> [f64; 3] {
     let (tw, th) = (tex.width as f64, tex.height as f64);
     let x = u * tw - 0.5;
     let y = (1.0 - v) * th - 0.5;
-    let x0 = x.floor();
-    let y0 = y.floor();
+    let x0 = floor(x);
+    let y0 = floor(y);
     let fx = x - x0;
     let fy = y - y0;
-    let c0 = x0.rem_euclid(tw) as usize;
-    let c1 = (x0 + 1.0).rem_euclid(tw) as usize;
-    let r0 = y0.rem_euclid(th) as usize;
-    let r1 = (y0 + 1.0).rem_euclid(th) as usize;
+    let c0 = wrap(x0, tex.width);
+    let c1 = wrap(x0 + 1.0, tex.width);
+    let r0 = wrap(y0, tex.height);
+    let r1 = wrap(y0 + 1.0, tex.height);
     let t = |r: usize, c: usize, ch: usize| tex.rgb[3 * (r * tex.width + c) + ch] as f64 / 255.0;
     let mut out = [0.0; 3];
     for (ch, o) in out.iter_mut().enumerate() {
