@@ -79,7 +79,7 @@ use crate::io::safetensors::{serialize, Data, NamedTensor};
 use crate::{Error, Result};
 
 use bvh::{build_bvh, tri_vertices, Node4, Tri};
-use ray::{Hit, Ray, RayGen};
+use ray::{BandRays, Hit, Ray, RayGen};
 use shade::normal_of;
 
 /// Near limit of visible depth (metres).
@@ -474,24 +474,24 @@ impl Renderer {
                 // The band's primary rays (row-major; the rasteriser builds
                 // those it tests, which include every hit pixel's), then
                 // their hits.
-                let mut rays: Vec<Option<Ray>> = Vec::new();
                 let mut hits: Vec<Option<Hit>> = Vec::with_capacity(n);
-                if let (Some(f), false) = (&frame, brute) {
-                    rays.resize(n, None);
+                let rays = if let (Some(f), false) = (&frame, brute) {
+                    let mut rays = BandRays::new(n);
                     hits.resize(n, None);
                     self.raster_band(f, &gen, r0, &mut rays, &mut hits);
+                    rays
                 } else {
-                    rays.extend((0..n).map(|i| Some(gen.pixel(r0 + i / w, i % w))));
-                    let all = rays.iter().map(|ray| ray.expect("built"));
+                    let rays = BandRays::all(n, |i| gen.pixel(r0 + i / w, i % w));
+                    let all = rays.as_slice();
                     if brute {
-                        hits.extend(all.map(|ray| self.closest_brute(&ray)));
+                        hits.extend(all.iter().map(|ray| self.closest_brute(ray)));
                     } else {
-                        let all: Vec<Ray> = all.collect();
                         for row in all.chunks(w) {
                             self.ray_cast_row(row, &mut hits, &mut stack);
                         }
                     }
-                }
+                    rays
+                };
                 let closest = |ray: &Ray, stack: &mut Vec<(u32, f64)>| {
                     if brute {
                         self.closest_brute(ray)
@@ -501,7 +501,7 @@ impl Renderer {
                 };
                 for (i, hit) in hits.iter().enumerate() {
                     let c = if s == 1 {
-                        match (hit, &rays[i]) {
+                        match (hit, rays.get(i)) {
                             (Some(_), Some(ray)) => self.shade(ray, hit),
                             _ => [0.0; 3],
                         }

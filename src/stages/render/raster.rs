@@ -36,7 +36,7 @@
 use rayon::prelude::*;
 
 use super::bvh::{nearest_first, LANES};
-use super::ray::{better, dispatch_axes, intersect, Hit, Ray, RayGen};
+use super::ray::{better, dispatch_axes, intersect, BandRays, Hit, RayGen};
 use super::{RenderParams, Renderer, FAR, NEAR};
 
 /// Rows rendered together (one BVH traversal per band).
@@ -147,37 +147,51 @@ impl Frame {
         [0, 1, 2].map(|i| m[i][0] * d[0] + m[i][1] * d[1] + m[i][2] * d[2])
     }
 
-    /// Column and row ranges of `[lo, hi]` widened by the pixel rounding.
+    /// Column range of `[cl, ch]` widened by the pixel rounding.
     #[inline]
-    fn spans(&self, cl: f64, ch: f64, rl: f64, rh: f64) -> (u32, u32, u32, u32) {
-        let pm = |x: f64, p: f64| PIXEL_ROUNDING * (1.0 + x.abs() + p);
-        let (c0, c1) = span(cl - pm(cl, self.pc), ch + pm(ch, self.pc), self.width);
-        let (r0, r1) = span(rl - pm(rl, self.pr), rh + pm(rh, self.pr), self.height);
-        (c0, c1, r0, r1)
+    fn cols(&self, cl: f64, ch: f64) -> (u32, u32) {
+        let pm = |x: f64| PIXEL_ROUNDING * (1.0 + x.abs() + self.pc);
+        span(cl - pm(cl), ch + pm(ch), self.width)
+    }
+
+    /// Row range of `[rl, rh]` widened by the pixel rounding.
+    #[inline]
+    fn rows(&self, rl: f64, rh: f64) -> (u32, u32) {
+        let pm = |x: f64| PIXEL_ROUNDING * (1.0 + x.abs() + self.pr);
+        span(rl - pm(rl), rh + pm(rh), self.height)
     }
 
     /// Pixel ranges of the camera-space box `[lo, hi]` (already widened by
-    /// the slack) restricted to `z >= Z_CLIP`; `None` if it lies behind.
-    /// `x / z` over the box is extreme at its corners (`z > 0`).
-    fn project_box(&self, lo: &[f64; 3], hi: &[f64; 3]) -> Option<(u32, u32, u32, u32)> {
+    /// the slack) restricted to `z >= Z_CLIP`; `None` if it lies behind or
+    /// its rows miss `rows` (half-open). `x / z` over the box is extreme at
+    /// its corners (`z > 0`).
+    fn project_box(
+        &self,
+        lo: &[f64; 3],
+        hi: &[f64; 3],
+        rows: (u32, u32),
+    ) -> Option<(u32, u32, u32, u32)> {
         if !(hi[2] >= Z_CLIP) {
             return None;
         }
-        let (zl, zh) = (lo[2].max(Z_CLIP), hi[2]);
-        let xl = (lo[0] / zl).min(lo[0] / zh);
-        let xh = (hi[0] / zl).max(hi[0] / zh);
-        let yl = (lo[1] / zl).min(lo[1] / zh);
-        let yh = (hi[1] / zl).max(hi[1] / zh);
-        Some(self.spans(
-            self.fx * xl + self.cxo,
-            self.fx * xh + self.cxo,
-            self.fy * yl + self.cyo,
-            self.fy * yh + self.cyo,
-        ))
+        // x / z through reciprocals: within an ulp or two, which the pixel
+        // rounding allowance covers many times over
+        let (il, ih) = (1.0 / lo[2].max(Z_CLIP), 1.0 / hi[2]);
+        let yl = (lo[1] * il).min(lo[1] * ih);
+        let yh = (hi[1] * il).max(hi[1] * ih);
+        let (r0, r1) = self.rows(self.fy * yl + self.cyo, self.fy * yh + self.cyo);
+        if r0 >= rows.1 || r1 <= rows.0 {
+            return None;
+        }
+        let xl = (lo[0] * il).min(lo[0] * ih);
+        let xh = (hi[0] * il).max(hi[0] * ih);
+        let (c0, c1) = self.cols(self.fx * xl + self.cxo, self.fx * xh + self.cxo);
+        Some((c0, c1, r0, r1))
     }
 
-    /// The rectangle of a BVH lane with object box `[mn, mx]`.
-    fn lane_rect(&self, mn: [f64; 3], mx: [f64; 3]) -> Rect {
+    /// The rectangle of a BVH lane with object box `[mn, mx]` (empty when
+    /// it misses the band's `rows`).
+    fn lane_rect(&self, mn: [f64; 3], mx: [f64; 3], rows: (u32, u32)) -> Rect {
         let c = [0, 1, 2].map(|k| 0.5 * (mn[k] + mx[k]));
         let e = [0, 1, 2].map(|k| 0.5 * (mx[k] - mn[k]));
         let q = self.cam(&c);
@@ -190,7 +204,7 @@ impl Frame {
         if zlo > FAR {
             return EMPTY_RECT;
         }
-        match self.project_box(&lo, &hi) {
+        match self.project_box(&lo, &hi, rows) {
             Some((c0, c1, r0, r1)) => Rect {
                 c0,
                 c1,
@@ -240,7 +254,10 @@ impl Renderer {
             .map(|v| {
                 let q = f.cam(v);
                 if q[2] >= Z_CLIP {
-                    let (x, y) = (q[0] / q[2], q[1] / q[2]);
+                    // through the reciprocal: within an ulp or two of the
+                    // quotients, covered by the pixel rounding allowance
+                    let iz = 1.0 / q[2];
+                    let (x, y) = (q[0] * iz, q[1] * iz);
                     [f.fx * x + f.cxo, f.fy * y + f.cyo, q[2], x.abs(), y.abs()]
                 } else {
                     [0.0, 0.0, q[2], 0.0, 0.0]
@@ -265,8 +282,9 @@ impl Renderer {
         Some(f)
     }
 
-    /// The closest hits of the primary rays of rows `r0 .. r0 + rays.len() /
-    /// width` (`rays` row-major), written into `best` (all `None` on entry).
+    /// The closest hits of the primary rays of rows `r0 .. r0 + best.len() /
+    /// width` (row-major), written into `best` (all `None` on entry); the
+    /// rays tested are built into `rays`.
     /// Depth first, nearest lane first; a lane is skipped when its
     /// rectangle misses the band or when every tile of the band it covers
     /// already holds hits strictly nearer than any of its own.
@@ -275,7 +293,7 @@ impl Renderer {
         f: &Frame,
         gen: &RayGen,
         r0: usize,
-        rays: &mut [Option<Ray>],
+        rays: &mut BandRays,
         best: &mut [Option<Hit>],
     ) {
         if self.nodes.is_empty() {
@@ -283,9 +301,9 @@ impl Renderer {
         }
         let mut stack: Vec<u32> = Vec::with_capacity(64);
         let w = f.width;
-        let (b0, b1) = (r0 as u32, (r0 + rays.len() / w) as u32);
+        let (b0, b1) = (r0 as u32, (r0 + best.len() / w) as u32);
         let tiles = w.div_ceil(TILE);
-        let n = rays.len();
+        let n = best.len();
         let mut band = Band {
             frame: f,
             gen,
@@ -309,7 +327,7 @@ impl Renderer {
                 }
                 let mn = [n.min[0][l], n.min[1][l], n.min[2][l]];
                 let mx = [n.max[0][l], n.max[1][l], n.max[2][l]];
-                let r = f.lane_rect(mn, mx);
+                let r = f.lane_rect(mn, mx, (b0, b1));
                 lo[l] = r.zlo;
                 rects[l] = r;
                 let live = r.c0 < r.c1 && r.r0 < b1 && r.r1 > b0;
@@ -348,7 +366,7 @@ struct Band<'a> {
     b0: u32,
     b1: u32,
     /// Built when first tested.
-    rays: &'a mut [Option<Ray>],
+    rays: &'a mut BandRays,
     best: &'a mut [Option<Hit>],
     /// `t` of `best` (`FAR` where empty).
     best_t: Vec<f64>,
@@ -396,19 +414,24 @@ impl Band<'_> {
         let (c0, c1, r0, r1, zlo);
         if a[2] >= Z_CLIP && b[2] >= Z_CLIP && c[2] >= Z_CLIP {
             zlo = a[2].min(b[2]).min(c[2]) - f.slack;
-            (c0, c1, r0, r1) = f.spans(
-                a[0].min(b[0]).min(c[0]) - f.mc,
-                a[0].max(b[0]).max(c[0]) + f.mc,
+            (r0, r1) = f.rows(
                 a[1].min(b[1]).min(c[1]) - f.mr,
                 a[1].max(b[1]).max(c[1]) + f.mr,
             );
+            if r0 >= self.b1 || r1 <= self.b0 {
+                return;
+            }
+            (c0, c1) = f.cols(
+                a[0].min(b[0]).min(c[0]) - f.mc,
+                a[0].max(b[0]).max(c[0]) + f.mc,
+            );
         } else {
             // a vertex behind Z_CLIP: the camera-space box of the triangle
-            let q = rd.tris[j].v.map(|v| f.cam(&v));
+            let q = [ia, ib, ic].map(|i| f.cam(&rd.mesh.positions[i as usize]));
             let lo = [0, 1, 2].map(|k| q[0][k].min(q[1][k]).min(q[2][k]) - f.slack);
             let hi = [0, 1, 2].map(|k| q[0][k].max(q[1][k]).max(q[2][k]) + f.slack);
             zlo = lo[2] - f.slack;
-            match f.project_box(&lo, &hi) {
+            match f.project_box(&lo, &hi, (self.b0, self.b1)) {
                 Some(s) => (c0, c1, r0, r1) = s,
                 None => return,
             }
@@ -417,7 +440,10 @@ impl Band<'_> {
             return;
         }
         let w = f.width;
-        let v = &rd.tris[j].v;
+        // the vertices as `Tri::v` holds them (read from the mesh: three
+        // shared 24-byte entries instead of an 80-byte leaf record)
+        let pos = &rd.mesh.positions;
+        let v = &[pos[ia as usize], pos[ib as usize], pos[ic as usize]];
         for r in r0.max(self.b0)..r1.min(self.b1) {
             let base = (r - self.b0) as usize * w;
             for col in c0 as usize..c1 as usize {
@@ -426,7 +452,7 @@ impl Band<'_> {
                     continue;
                 }
                 let gen = self.gen;
-                let ray = self.rays[i].get_or_insert_with(|| gen.pixel(r as usize, col));
+                let ray = self.rays.get_or_build(i, || gen.pixel(r as usize, col));
                 if let Some(h) = dispatch_axes!(ray, intersect(ray, v, id)) {
                     if better(&h, &self.best[i]) {
                         self.best_t[i] = h.t;

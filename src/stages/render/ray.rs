@@ -77,6 +77,55 @@ impl RayGen {
     }
 }
 
+/// The primary rays of a band of pixels, built when first needed and kept
+/// (the rasteriser builds only the rays it tests, a few bytes per pixel for
+/// the rest).
+#[derive(Debug)]
+pub(super) struct BandRays {
+    /// Per pixel: index in `rays`, or `u32::MAX` while not built.
+    slot: Vec<u32>,
+    rays: Vec<Ray>,
+}
+
+impl BandRays {
+    /// `n` pixels, no ray built.
+    pub(super) fn new(n: usize) -> Self {
+        BandRays {
+            slot: vec![u32::MAX; n],
+            rays: Vec::new(),
+        }
+    }
+
+    /// Every ray of the `n` pixels, `ray(i)`.
+    pub(super) fn all(n: usize, ray: impl Fn(usize) -> Ray) -> Self {
+        BandRays {
+            slot: (0..n as u32).collect(),
+            rays: (0..n).map(ray).collect(),
+        }
+    }
+
+    /// Pixel `i`'s ray if built.
+    #[inline]
+    pub(super) fn get(&self, i: usize) -> Option<&Ray> {
+        self.rays.get(self.slot[i] as usize)
+    }
+
+    /// Pixel `i`'s ray, built by `ray` if not yet.
+    #[inline]
+    pub(super) fn get_or_build(&mut self, i: usize, ray: impl FnOnce() -> Ray) -> &Ray {
+        if self.slot[i] == u32::MAX {
+            self.slot[i] = self.rays.len() as u32;
+            self.rays.push(ray());
+        }
+        &self.rays[self.slot[i] as usize]
+    }
+
+    /// The built rays in pixel order when all are built.
+    pub(super) fn as_slice(&self) -> &[Ray] {
+        &self.rays
+    }
+}
+
 /// A hit: `t`, the edge functions and their sum.
 #[derive(Debug, Clone, Copy)]
 pub(super) struct Hit {

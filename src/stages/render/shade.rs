@@ -100,12 +100,26 @@ fn floor(x: f64) -> f64 {
 /// exact).
 #[inline]
 fn wrap(x: f64, n: usize) -> usize {
-    if x.abs() < 4503599627370496.0 {
+    if x >= 0.0 && x < n as f64 {
+        // already in range (the common case: no division at all)
+        x as usize
+    } else if x.abs() < 4503599627370496.0 {
         (x as i64).rem_euclid(n as i64) as usize
     } else {
         x.rem_euclid(n as f64) as usize
     }
 }
+
+/// `b as f64 / 255.0` for every byte `b` (the same quotients, looked up).
+static BYTE_UNIT: [f64; 256] = {
+    let mut t = [0.0; 256];
+    let mut b = 0;
+    while b < 256 {
+        t[b] = b as f64 / 255.0;
+        b += 1;
+    }
+    t
+};
 
 /// Bilinear `map_Kd` lookup at OBJ texture coordinates `(u, v)` (module doc:
 /// texel centres at half-integers, `v` flipped, repeat wrap, `u8 / 255`).
@@ -121,7 +135,8 @@ pub fn sample_bilinear(tex: &Picture, u: f64, v: f64) -> [f64; 3] {
     let c1 = wrap(x0 + 1.0, tex.width);
     let r0 = wrap(y0, tex.height);
     let r1 = wrap(y0 + 1.0, tex.height);
-    let t = |r: usize, c: usize, ch: usize| tex.rgb[3 * (r * tex.width + c) + ch] as f64 / 255.0;
+    let t =
+        |r: usize, c: usize, ch: usize| BYTE_UNIT[tex.rgb[3 * (r * tex.width + c) + ch] as usize];
     let mut out = [0.0; 3];
     for (ch, o) in out.iter_mut().enumerate() {
         let top = (1.0 - fx) * t(r0, c0, ch) + fx * t(r0, c1, ch);
