@@ -1,6 +1,7 @@
-//! Renderer benchmarks (issue 3): BVH build and renders of a textured UV
-//! sphere of ~10k and ~100k triangles at 320x240 and 640x640, 1 and 2 rayon
-//! threads. Run: `cargo bench --bench render -- --sample-size 10`.
+//! Renderer benchmarks (issues 3 and 14): BVH build and renders of a
+//! textured UV sphere of ~10k and ~100k triangles at 320x240 and 640x640, 1
+//! and 2 rayon threads, by the rasteriser (`render`) and by the BVH ray
+//! caster (`render_ray_cast`, the same bits) side by side. Run: `cargo bench --bench render -- --sample-size 10`.
 
 use std::hint::black_box;
 use std::sync::Arc;
@@ -94,6 +95,12 @@ fn bench(c: &mut Criterion) {
                 let id = format!("{name}/{h}x{w}/{threads}t ({hits} object px)");
                 g.bench_function(id, |b| {
                     b.iter(|| pool.install(|| r.render(black_box(&p)).unwrap()))
+                });
+                // the BVH ray caster for every ray (the same bits): the
+                // baseline of the rasteriser, in the same run
+                let id = format!("{name}/{h}x{w}/{threads}t ray cast");
+                g.bench_function(id, |b| {
+                    b.iter(|| pool.install(|| r.render_ray_cast(black_box(&p)).unwrap()))
                 });
             }
         }

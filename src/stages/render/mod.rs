@@ -520,7 +520,10 @@ impl Renderer {
                         let n = (s * s) as f64;
                         [acc[0] / n, acc[1] / n, acc[2] / n]
                     };
-                    rgb[3 * i..3 * i + 3].copy_from_slice(&c.map(quantize));
+                    if c != [0.0; 3] {
+                        // (the buffer is 0 already: quantize(0) = 0)
+                        rgb[3 * i..3 * i + 3].copy_from_slice(&c.map(quantize));
+                    }
                     // empty pixels keep depth 0, NO_HIT and [0, 0]
                     if let Some(hh) = hit {
                         depth[i] = hh.t;
