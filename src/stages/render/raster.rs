@@ -67,8 +67,9 @@ const EMPTY_RECT: Rect = Rect {
     zlo: f64::INFINITY,
 };
 
-/// The per-render data of the rasteriser: the camera frame of the rays,
-/// every vertex's image position and every BVH lane's rectangle.
+/// The per-render data of the rasteriser: the camera frame of the rays and
+/// every vertex's image position (lane rectangles are computed by each band
+/// as it reaches them).
 pub(super) struct Frame {
     minv: [[f64; 3]; 3],
     o: [f64; 3],
@@ -93,24 +94,12 @@ pub(super) struct Frame {
     verts: Vec<[f64; 3]>,
 }
 
-/// The inverse of a 3x3 matrix by its adjugate (`None` if singular).
+/// The inverse of a 3x3 matrix (nalgebra's; `None` if singular). Its
+/// rounding is far inside the slack.
 fn inverse(m: &[[f64; 3]; 3]) -> Option<[[f64; 3]; 3]> {
-    let c = |i: usize, j: usize| {
-        let (a, b) = ((i + 1) % 3, (i + 2) % 3);
-        let (x, y) = ((j + 1) % 3, (j + 2) % 3);
-        m[a][x] * m[b][y] - m[a][y] * m[b][x]
-    };
-    let det = m[0][0] * c(0, 0) + m[0][1] * c(0, 1) + m[0][2] * c(0, 2);
-    if !(det.abs() > 0.0) || !det.is_finite() {
-        return None;
-    }
-    let mut inv = [[0.0; 3]; 3];
-    for (i, row) in inv.iter_mut().enumerate() {
-        for (j, v) in row.iter_mut().enumerate() {
-            *v = c(j, i) / det;
-        }
-    }
-    Some(inv)
+    let inv = nalgebra::Matrix3::from_fn(|i, j| m[i][j]).try_inverse()?;
+    let out = [0, 1, 2].map(|i| [0, 1, 2].map(|j| inv[(i, j)]));
+    out.iter().flatten().all(|x| x.is_finite()).then_some(out)
 }
 
 /// Pixel indices `i` in `0..n` with `lo <= i <= hi`, half-open (all of them
