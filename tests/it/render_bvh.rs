@@ -51,6 +51,28 @@ fn random_rot(rng: &mut Rng) -> Mat3<f64> {
     rot(a, rng.range(-3.1, 3.1))
 }
 
+/// `n` random triangles: centres uniform in `[-half, half]^3`, vertices
+/// within `s ~ U(size)` of the centre per axis.
+fn random_triangles(rng: &mut Rng, n: usize, half: f64, size: (f64, f64)) -> Vec<[[f64; 3]; 3]> {
+    (0..n)
+        .map(|_| {
+            let c = [0, 1, 2].map(|_| rng.range(-half, half));
+            let s = rng.range(size.0, size.1);
+            let mut t = [[0.0; 3]; 3];
+            for v in &mut t {
+                *v = [0, 1, 2].map(|k| c[k] + s * rng.range(-1.0, 1.0));
+            }
+            t
+        })
+        .collect()
+}
+
+/// The corners of the grid cell `[x0, x1] x [y0, y1]` in the plane `z = 0`,
+/// counter-clockwise from `(x0, y0)`.
+fn cell(x0: f64, x1: f64, y0: f64, y1: f64) -> [[f64; 3]; 4] {
+    [[x0, y0, 0.0], [x1, y0, 0.0], [x1, y1, 0.0], [x0, y1, 0.0]]
+}
+
 fn soup(tris: &[[[f64; 3]; 3]]) -> Mesh {
     let mut pos = Vec::new();
     let mut idx = Vec::new();
@@ -207,20 +229,7 @@ fn bvh_equals_brute_force_random_soups() {
     let mut rng = Rng(1);
     for seed in 0..8 {
         let n = 50 + 60 * seed;
-        let mut tris = Vec::new();
-        for _ in 0..n {
-            let c = [
-                rng.range(-0.3, 0.3),
-                rng.range(-0.3, 0.3),
-                rng.range(-0.3, 0.3),
-            ];
-            let s = rng.range(0.01, 0.2);
-            let mut t = [[0.0; 3]; 3];
-            for v in &mut t {
-                *v = [0, 1, 2].map(|k| c[k] + s * rng.range(-1.0, 1.0));
-            }
-            tris.push(t);
-        }
+        let mut tris = random_triangles(&mut rng, n, 0.3, (0.01, 0.2));
         // duplicates and shared-edge fans: exact ties resolved by id
         tris.push(tris[0]);
         tris.push([tris[1][1], tris[1][0], tris[1][2]]);
@@ -254,20 +263,7 @@ fn bvh_equals_brute_force_random_soups() {
 fn bvh_packets_equal_brute_force_odd_widths_wide_views() {
     let mut rng = Rng(7);
     for seed in 0..4 {
-        let mut tris = Vec::new();
-        for _ in 0..200 {
-            let c = [
-                rng.range(-0.4, 0.4),
-                rng.range(-0.4, 0.4),
-                rng.range(-0.4, 0.4),
-            ];
-            let s = rng.range(0.02, 0.15);
-            let mut t = [[0.0; 3]; 3];
-            for v in &mut t {
-                *v = [0, 1, 2].map(|k| c[k] + s * rng.range(-1.0, 1.0));
-            }
-            tris.push(t);
-        }
+        let tris = random_triangles(&mut rng, 200, 0.4, (0.02, 0.15));
         let ps: Vec<RenderParams> = [(37, 53), (29, 61), (41, 47)]
             .into_iter()
             .map(|(h, w)| {
@@ -302,12 +298,7 @@ fn bvh_equals_brute_force_adversarial() {
     let mut tris = Vec::new();
     for j in 0..n {
         for i in 0..n {
-            let (a, b, cc, d) = (
-                [c(i), c(j), 0.0],
-                [c(i + 1), c(j), 0.0],
-                [c(i + 1), c(j + 1), 0.0],
-                [c(i), c(j + 1), 0.0],
-            );
+            let [a, b, cc, d] = cell(c(i), c(i + 1), c(j), c(j + 1));
             tris.push([a, b, cc]);
             tris.push([a, cc, d]);
             if (i + j) % 5 == 0 {
@@ -554,20 +545,7 @@ fn bvh_equals_brute_force_on_the_demo_meshes() {
 #[test]
 fn rasteriser_equals_brute_force_at_its_bounds() {
     let mut rng = Rng(23);
-    let mut tris = Vec::new();
-    for _ in 0..150 {
-        let c = [
-            rng.range(-0.3, 0.3),
-            rng.range(-0.3, 0.3),
-            rng.range(-0.3, 0.3),
-        ];
-        let s = rng.range(0.02, 0.2);
-        let mut t = [[0.0; 3]; 3];
-        for v in &mut t {
-            *v = [0, 1, 2].map(|k| c[k] + s * rng.range(-1.0, 1.0));
-        }
-        tris.push(t);
-    }
+    let tris = random_triangles(&mut rng, 150, 0.3, (0.02, 0.2));
     let mesh = soup(&tris);
     let (h, w) = (36, 52);
     let base = random_rot(&mut rng);
@@ -636,12 +614,7 @@ fn rasteriser_equals_brute_force_at_its_bounds() {
     let g = |i: i32| i as f64 / 16.0;
     for j in -5..5 {
         for i in -6..6 {
-            let (a, b, c, d) = (
-                [g(i), g(j), 0.0],
-                [g(i + 1), g(j), 0.0],
-                [g(i + 1), g(j + 1), 0.0],
-                [g(i), g(j + 1), 0.0],
-            );
+            let [a, b, c, d] = cell(g(i), g(i + 1), g(j), g(j + 1));
             grid.push([a, b, c]);
             grid.push([a, c, d]);
         }
