@@ -215,10 +215,11 @@ pub fn roi_align<T: Real>(
             Some((lo, lo + 1, v - T::from_usize(lo)))
         }
     };
-    let yax: Vec<_> = ys.iter().map(|&y| axis(y, h, hf)).collect();
-    let xax: Vec<_> = xs.iter().map(|&x| axis(x, w, wf)).collect();
+    let (ytaps, ystart) = dense_taps(ys.iter().map(|&y| axis(y, h, hf)), gh, out_h);
+    let (xtaps, xstart) = dense_taps(xs.iter().map(|&x| axis(x, w, wf)), gw, out_w);
     // An out-of-range sample adds `0 * img[0] + ... = 0` to a sum that
-    // starts at `+0`, which leaves it unchanged: it is skipped.
+    // starts at `+0`, which leaves it unchanged: it is skipped (dense_taps
+    // keeps the in-range samples only, in order).
     let data = image.data();
     let mut out = vec![T::zero(); c * out_h * out_w];
     out.par_chunks_mut(out_w)
@@ -227,25 +228,103 @@ pub fn roi_align<T: Real>(
             let ch = row / out_h;
             let ph = row % out_h;
             let img = &data[ch * h * w..(ch + 1) * h * w];
-            let ys = &yax[ph * gh..(ph + 1) * gh];
-            for (pw, o) in dst.iter_mut().enumerate() {
-                let xs = &xax[pw * gw..(pw + 1) * gw];
-                let mut acc = T::zero();
-                for &(yl, yh, ly) in ys.iter().flatten() {
-                    let hy = one - ly;
-                    let (r0, r1) = (&img[yl * w..], &img[yh * w..]);
-                    for &(xl, xh, lx) in xs.iter().flatten() {
-                        let hx = one - lx;
-                        acc += (hy * hx) * r0[xl]
-                            + (hy * lx) * r0[xh]
-                            + (ly * hx) * r1[xl]
-                            + (ly * lx) * r1[xh];
-                    }
+            let ys = &ytaps[ystart[ph] as usize..ystart[ph + 1] as usize];
+            // SAFETY: the taps of `axis` satisfy `lo, hi < n` on their axis,
+            // so `row * w + col < h * w = img.len()`.
+            let v = |i: usize| unsafe { *img.get_unchecked(i) };
+            let sample = |acc: &mut T, r0: usize, r1: usize, y: &Tap<T>, x: &Tap<T>| {
+                let (x0, x1) = (x.lo as usize, x.hi as usize);
+                *acc += (y.h * x.h) * v(r0 + x0)
+                    + (y.h * x.l) * v(r0 + x1)
+                    + (y.l * x.h) * v(r1 + x0)
+                    + (y.l * x.l) * v(r1 + x1);
+            };
+            let xs = |pw: usize| &xtaps[xstart[pw] as usize..xstart[pw + 1] as usize];
+            // Up to four neighbouring outputs with as many samples side by
+            // side (independent sums, each in its own order: the same bits).
+            let mut pw = 0;
+            while pw < out_w {
+                let n = xs(pw).len();
+                let same = |k: usize| pw + k < out_w && xs(pw + k).len() == n;
+                let k = if (1..4).all(same) {
+                    4
+                } else if same(1) {
+                    2
+                } else {
+                    1
+                };
+                let acc: &[T] = match k {
+                    4 => &roi_group::<T, 4>(pw, ys, xs, w, sample),
+                    2 => &roi_group::<T, 2>(pw, ys, xs, w, sample),
+                    _ => &roi_group::<T, 1>(pw, ys, xs, w, sample),
+                };
+                for (d, a) in dst[pw..pw + k].iter_mut().zip(acc) {
+                    *d = *a / count;
                 }
-                *o = acc / count;
+                pw += k;
             }
         });
     Tensor::from_vec(&[c, out_h, out_w], out)
+}
+
+/// The sums of `L` neighbouring outputs `pw..pw + L` of one [`roi_align`]
+/// row, which have as many samples each: rows `ys` outer, samples inner,
+/// `sample` adding one bilinear sample to a sum; the outputs side by side
+/// (independent sums, each in the order of one output alone).
+fn roi_group<'a, T: Real, const L: usize>(
+    pw: usize,
+    ys: &[Tap<T>],
+    xs: impl Fn(usize) -> &'a [Tap<T>],
+    w: usize,
+    sample: impl Fn(&mut T, usize, usize, &Tap<T>, &Tap<T>),
+) -> [T; L] {
+    let xg: [&[Tap<T>]; L] = std::array::from_fn(|k| xs(pw + k));
+    let mut acc = [T::zero(); L];
+    for y in ys {
+        let (r0, r1) = (y.lo as usize * w, y.hi as usize * w);
+        for j in 0..xg[0].len() {
+            for k in 0..L {
+                sample(&mut acc[k], r0, r1, y, &xg[k][j]);
+            }
+        }
+    }
+    acc
+}
+
+/// One bilinear sample along an axis of [`roi_align`]: the two taps and
+/// their weights `l` and `h = 1 - l`.
+#[derive(Debug, Clone, Copy)]
+struct Tap<T> {
+    lo: u32,
+    hi: u32,
+    l: T,
+    h: T,
+}
+
+/// The in-range samples of `g` per output (in order) as one dense list,
+/// with `start[o]..start[o + 1]` those of output `o`.
+fn dense_taps<T: Real>(
+    samples: impl Iterator<Item = Option<(usize, usize, T)>>,
+    g: usize,
+    n_out: usize,
+) -> (Vec<Tap<T>>, Vec<u32>) {
+    let mut taps = Vec::with_capacity(g * n_out);
+    let mut start = Vec::with_capacity(n_out + 1);
+    start.push(0);
+    for (i, s) in samples.enumerate() {
+        if let Some((lo, hi, l)) = s {
+            taps.push(Tap {
+                lo: lo as u32,
+                hi: hi as u32,
+                l,
+                h: T::one() - l,
+            });
+        }
+        if (i + 1) % g == 0 {
+            start.push(taps.len() as u32);
+        }
+    }
+    (taps, start)
 }
 
 /// One iteration's crop geometry per the configuration (SPEC 4.2-4.3): the
