@@ -235,8 +235,9 @@ impl Renderer {
             width: p.width,
             verts: Vec::new(),
         };
-        // column, row, depth, |x/z|, |y/z| of every vertex
-        let proj: Vec<[f64; 5]> = self
+        // column, row and depth of every vertex, and its |x/z|, |y/z| (0
+        // behind Z_CLIP, where the margins below do not apply)
+        let (verts, xy): (Vec<[f64; 3]>, Vec<[f64; 2]>) = self
             .mesh
             .positions
             .par_iter()
@@ -247,19 +248,18 @@ impl Renderer {
                     // quotients, covered by the pixel rounding allowance
                     let iz = 1.0 / q[2];
                     let (x, y) = (q[0] * iz, q[1] * iz);
-                    [f.fx * x + f.cxo, f.fy * y + f.cyo, q[2], x.abs(), y.abs()]
+                    (
+                        [f.fx * x + f.cxo, f.fy * y + f.cyo, q[2]],
+                        [x.abs(), y.abs()],
+                    )
                 } else {
-                    [0.0, 0.0, q[2], 0.0, 0.0]
+                    ([0.0, 0.0, q[2]], [0.0, 0.0])
                 }
             })
-            .collect();
-        let (xmax, ymax) = proj.iter().fold((0.0f64, 0.0f64), |(a, b), v| {
-            if v[2] >= Z_CLIP {
-                (a.max(v[3]), b.max(v[4]))
-            } else {
-                (a, b)
-            }
-        });
+            .unzip();
+        let (xmax, ymax) = xy
+            .iter()
+            .fold((0.0f64, 0.0f64), |(a, b), v| (a.max(v[0]), b.max(v[1])));
         // the image of a slack-sized move at depth >= Z_CLIP, |x/z| <= xmax
         let den = Z_CLIP - slack;
         f.mc = f.fx * slack * (1.0 + xmax) / den * (1.0 + 1e-6);
@@ -267,7 +267,7 @@ impl Renderer {
         if !(f.mc.is_finite() && f.mr.is_finite()) {
             return None;
         }
-        f.verts = proj.iter().map(|v| [v[0], v[1], v[2]]).collect();
+        f.verts = verts;
         Some(f)
     }
 
