@@ -104,10 +104,14 @@ def interleaved(a, d, sess, xn, sd, gflop, h, w):
            "--force"]
     name = sess.get_inputs()[0].name
     runs = {"onnxruntime": [], "focalpose f32": [], "focalpose f64": []}
+    for algo in a.conv3x3:
+        runs[f"f32 {algo}"] = []
     for _ in range(a.rounds):
         runs["onnxruntime"].append(timeit(lambda: sess.run(None, {name: xn}), a.repeat))
         runs["focalpose f32"].append(rust_forward(a, cmd, env))
         runs["focalpose f64"].append(rust_forward(a, cmd + ["--f64"], env))
+        for algo in a.conv3x3:
+            runs[f"f32 {algo}"].append(rust_forward(a, cmd + ["--conv3x3", algo], env))
     os.system("uptime")
     print(f"shape 1x6x{h}x{w}, {a.threads} threads, {gflop:.2f} GFLOP, {a.rounds} rounds x {a.repeat} runs, "
           f"interleaved")
@@ -214,6 +218,8 @@ def main():
     ap.add_argument("--rounds", type=int, default=0,
                     help="interleave onnxruntime and the Rust CLI (f32 and f64) for this many rounds of "
                          "--repeat runs each (a fairer comparison on a shared, loaded machine); skips torch")
+    ap.add_argument("--conv3x3", action="append", default=[],
+                    help="with --rounds: also time `forward --conv3x3 ALGO` (winograd2, winograd4); repeatable")
     ap.add_argument("--render", action="store_true",
                     help="time the renderer against PyBullet's TinyRenderer instead of the network")
     a = ap.parse_args()

@@ -6,10 +6,14 @@
 //!
 //! Run: `cargo bench --bench resnet -- --sample-size 10`; only the
 //! per-layer tables: `FOCALPOSE_PROFILE_ONLY=1 cargo bench --profile release
-//! --bench resnet`.
+//! --bench resnet` (`FOCALPOSE_PROFILE_SPLIT=1`: per stage). Also:
+//! `FOCALPOSE_CONV3X3=winograd2|winograd4` (the opt-in 3x3 algorithm),
+//! `FOCALPOSE_GEMM_SHAPES=1` (faer alone on the network's GEMM shapes,
+//! more as `GEMM_EXTRA="m,n,k;m,n,k"`), `FOCALPOSE_FORWARD_HASH=1` (a hash of
+//! the outputs and taps: a change that must keep the bits keeps it).
 
 use criterion::{criterion_group, criterion_main, Criterion};
-use focalpose::resnet::{generate_input, generate_weights, FocalPoseNet, ResNetConfig};
+use focalpose::resnet::{generate_input, generate_weights, Conv3x3, FocalPoseNet, ResNetConfig};
 use focalpose::{Real, Tensor};
 use std::time::Duration;
 
@@ -63,7 +67,17 @@ fn print_profile<T: Real>(net: &FocalPoseNet<T>, x: &Tensor<T>, label: &str, thr
 fn gemm_shapes() {
     use focalpose::resnet::layers::gemm;
     let p = pool(1);
-    for (m, n, k) in [
+    let extra: Vec<(usize, usize, usize)> = std::env::var("GEMM_EXTRA")
+        .map(|v| {
+            v.split(';')
+                .map(|t| {
+                    let d: Vec<usize> = t.split(',').map(|x| x.parse().unwrap()).collect();
+                    (d[0], d[1], d[2])
+                })
+                .collect()
+        })
+        .unwrap_or_default();
+    for (m, n, k) in extra.into_iter().chain([
         (1024, 1024, 1024),
         (64, 1024, 64),
         (64, 1024, 256),
@@ -75,7 +89,7 @@ fn gemm_shapes() {
         (1024, 300, 256),
         (512, 80, 4608),
         (2048, 80, 512),
-    ] {
+    ]) {
         let a: Vec<f32> = (0..m * k).map(|i| (i % 7) as f32 * 0.1).collect();
         let b: Vec<f32> = (0..k * n).map(|i| (i % 5) as f32 * 0.1).collect();
         let mut c = vec![0f32; m * n];
@@ -99,12 +113,34 @@ fn gemm_shapes() {
 fn bench(c: &mut Criterion) {
     let cfg = ResNetConfig::resnet50();
     let sd = generate_weights(&cfg, 1);
-    let n32 = FocalPoseNet::<f32>::from_state_dict(&cfg, &sd).unwrap();
-    let n64 = FocalPoseNet::<f64>::from_state_dict(&cfg, &sd).unwrap();
+    let mut n32 = FocalPoseNet::<f32>::from_state_dict(&cfg, &sd).unwrap();
+    let mut n64 = FocalPoseNet::<f64>::from_state_dict(&cfg, &sd).unwrap();
+    // `FOCALPOSE_CONV3X3=winograd2|winograd4`: the opt-in 3x3 algorithm.
+    if let Ok(a) = std::env::var("FOCALPOSE_CONV3X3") {
+        let algo = Conv3x3::parse(&a).expect("FOCALPOSE_CONV3X3: direct, winograd2 or winograd4");
+        n32.set_conv3x3(algo);
+        n64.set_conv3x3(algo);
+    }
     // `FOCALPOSE_GEMM_SHAPES=1`: GFLOP/s of the GEMM alone on the network's
     // shapes (m = cout, n = output pixels per call, k = cin k^2), 1 thread.
     if std::env::var_os("FOCALPOSE_GEMM_SHAPES").is_some() {
         gemm_shapes();
+        return;
+    }
+    // `FOCALPOSE_FORWARD_HASH=1`: a hash of the f32 outputs and taps at the
+    // three sizes on 2 threads (a change that must keep the bits keeps it).
+    if std::env::var_os("FOCALPOSE_FORWARD_HASH").is_some() {
+        for (h, w) in [(240usize, 320usize), (200, 300), (640, 640)] {
+            let x = generate_input(1, "bench", &[1, 6, h, w]);
+            let o = pool(2).install(|| n32.forward(&x, true).unwrap());
+            let mut hsh = 0u64;
+            for t in std::iter::once(&o.outputs).chain(o.taps.iter().map(|(_, t)| t)) {
+                for v in t.data() {
+                    hsh = hsh.wrapping_mul(1_000_003).wrapping_add(v.to_bits() as u64);
+                }
+            }
+            eprintln!("hash {h}x{w}: {hsh:016x}");
+        }
         return;
     }
     // `FOCALPOSE_PROFILE_ONLY=1`: only the per-layer tables (quick).

@@ -3,7 +3,7 @@
 //! `net/layer1` .. `net/layer4` (SPEC 9 names) in the input's precision.
 
 use crate::io::checkpoint::{read_safetensors, write_safetensors, AnyTensor};
-use crate::stages::network::{FocalPoseNet, ResNetConfig, StateDict};
+use crate::stages::network::{Conv3x3, FocalPoseNet, ResNetConfig, StateDict};
 use crate::{Error, Real, Result, Tensor};
 use std::path::PathBuf;
 
@@ -40,6 +40,12 @@ pub struct ForwardArgs {
     /// `forward_ms min=.. median=..` to stderr (threads: RAYON_NUM_THREADS).
     #[arg(long, default_value_t = 0)]
     pub repeat: usize,
+    /// How the 3x3 / stride 1 convolutions are computed: `direct` (the
+    /// reference, whose bits the goldens hold), `winograd2` (Winograd
+    /// F(2x2, 3x3)) or `winograd4` (F(4x4, 3x3)); the Winograd modes are
+    /// faster and round differently (docs/performance.md gives their error).
+    #[arg(long, default_value = "direct")]
+    pub conv3x3: String,
     /// Replace an existing regular file at -o.
     #[arg(long)]
     pub force: bool,
@@ -60,8 +66,10 @@ fn config(args: &ForwardArgs) -> Result<ResNetConfig> {
     Ok(base.scaled(args.width_divisor as usize))
 }
 
+#[allow(clippy::too_many_arguments)]
 fn run_net<T: Real>(
     cfg: &ResNetConfig,
+    algo: Conv3x3,
     sd: &StateDict,
     weights: &std::path::Path,
     x: &Tensor<T>,
@@ -69,7 +77,9 @@ fn run_net<T: Real>(
     repeat: usize,
     wrap: fn(Tensor<T>) -> AnyTensor,
 ) -> Result<Vec<(String, AnyTensor)>> {
-    let net = FocalPoseNet::<T>::from_state_dict(cfg, sd).map_err(|e| sd.explain(weights, e))?;
+    let mut net =
+        FocalPoseNet::<T>::from_state_dict(cfg, sd).map_err(|e| sd.explain(weights, e))?;
+    net.set_conv3x3(algo);
     let out = net.forward(x, taps)?;
     super::print_timing("forward_ms", repeat, || {
         let _ = net.forward(x, false);
@@ -87,6 +97,15 @@ fn run_net<T: Real>(
 /// Run the subcommand.
 pub fn run(args: &ForwardArgs) -> Result<()> {
     let cfg = config(args)?;
+    let algo = Conv3x3::parse(&args.conv3x3).ok_or_else(|| {
+        Error::invalid(
+            "--conv3x3",
+            format!(
+                "{:?} (expected direct, winograd2 or winograd4)",
+                args.conv3x3
+            ),
+        )
+    })?;
     crate::io::fs::check_input_file("--weights", &args.weights)?;
     crate::io::fs::check_input_file("--input", &args.input)?;
     crate::io::fs::check_outputs(
@@ -128,6 +147,7 @@ pub fn run(args: &ForwardArgs) -> Result<()> {
     let out = match input {
         AnyTensor::F32(x) if !args.f64 => run_net(
             &cfg,
+            algo,
             &sd,
             &args.weights,
             &x,
@@ -137,6 +157,7 @@ pub fn run(args: &ForwardArgs) -> Result<()> {
         )?,
         AnyTensor::F32(x) => run_net(
             &cfg,
+            algo,
             &sd,
             &args.weights,
             &x.cast::<f64>(),
@@ -146,6 +167,7 @@ pub fn run(args: &ForwardArgs) -> Result<()> {
         )?,
         AnyTensor::F64(x) => run_net(
             &cfg,
+            algo,
             &sd,
             &args.weights,
             &x,

@@ -111,10 +111,12 @@ fn network_forward_is_bitwise_identical_under_haswell() {
     let inp = d.join("in.safetensors");
     let x = generate_input(14, "isa_bitwise", &[1, 6, 120, 160]);
     write_safetensors(&inp, &[("input".into(), AnyTensor::F32(x))]).unwrap();
-    for prec in ["f32", "f64"] {
+    // The reference convolutions in f32 and f64, and the opt-in Winograd
+    // F(2x2, 3x3) in f32.
+    for (prec, conv3x3) in [("f32", "direct"), ("f64", "direct"), ("f32", "winograd2")] {
         let mut outs = Vec::new();
         for emulated in [false, true] {
-            let out = d.join(format!("out-{prec}-{emulated}.safetensors"));
+            let out = d.join(format!("out-{prec}-{conv3x3}-{emulated}.safetensors"));
             let mut a: Vec<String> = vec![
                 "forward".into(),
                 "--weights".into(),
@@ -129,6 +131,8 @@ fn network_forward_is_bitwise_identical_under_haswell() {
                 "--width-divisor".into(),
                 "16".into(),
                 "--taps".into(),
+                "--conv3x3".into(),
+                conv3x3.into(),
             ];
             if prec == "f64" {
                 a.push("--f64".into());
@@ -142,7 +146,7 @@ fn network_forward_is_bitwise_identical_under_haswell() {
         assert_same_bits(
             &outs[0],
             &outs[1],
-            &format!("forward {prec} ({})", q.display()),
+            &format!("forward {prec} {conv3x3} ({})", q.display()),
         );
     }
 }

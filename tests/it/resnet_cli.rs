@@ -36,8 +36,13 @@ fn forward_cli_matches_golden() {
         .expect("golden present")
         .into_iter()
         .collect();
-    for (flag, dn, tol) in [(None, "f32", 1e-4), (Some("--f64"), "f64", 1e-10)] {
-        let out = dir.join(format!("out-{dn}.safetensors"));
+    for (flag, dn, tol, algo) in [
+        (None, "f32", 1e-4, "direct"),
+        (Some("--f64"), "f64", 1e-10, "direct"),
+        (None, "f32", 1e-4, "winograd2"),
+        (Some("--f64"), "f64", 1e-10, "winograd4"),
+    ] {
+        let out = dir.join(format!("out-{dn}-{algo}.safetensors"));
         let mut cmd = Command::new(crate::support::EXE);
         cmd.arg("forward")
             .arg("--weights")
@@ -46,7 +51,7 @@ fn forward_cli_matches_golden() {
             .arg(&inp)
             .arg("-o")
             .arg(&out)
-            .args(["--width-divisor", "16", "--taps"]);
+            .args(["--width-divisor", "16", "--taps", "--conv3x3", algo]);
         if let Some(f) = flag {
             cmd.arg(f);
         }
@@ -58,7 +63,7 @@ fn forward_cli_matches_golden() {
                 &f64s(&res[ours]),
                 &f64s(&g[&format!("r50_div16/{dn}/{key}")]),
             );
-            assert!(e <= tol, "{dn} {ours}: {e:e}");
+            assert!(e <= tol, "{dn} {algo} {ours}: {e:e}");
         }
         assert_eq!(res["net/layer4"].shape(), &[2, 128, 3, 4]);
         match (&res["outputs"], dn) {
@@ -101,6 +106,25 @@ fn forward_cli_matches_golden() {
         .status()
         .unwrap();
     assert_eq!(st.code(), Some(2));
+    // An unknown --conv3x3: exit status 2, the flag and value named.
+    let o = Command::new(crate::support::EXE)
+        .arg("forward")
+        .arg("--weights")
+        .arg(root().join("golden/resnet/r50_div16.pth.tar"))
+        .arg("--input")
+        .arg(&inp)
+        .arg("-o")
+        .arg(dir.join("never.safetensors"))
+        .args(["--width-divisor", "16", "--conv3x3", "winograd3"])
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("--conv3x3") && err.contains("winograd3"),
+        "{err}"
+    );
+    assert!(!dir.join("never.safetensors").exists());
     // Weights for another width: exit status 2.
     let st = Command::new(crate::support::EXE)
         .arg("forward")

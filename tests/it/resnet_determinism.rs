@@ -3,7 +3,7 @@
 //! runs, and for a sample alone versus inside a batch (any position), in
 //! f32 and f64.
 
-use focalpose::resnet::{generate_input, generate_weights, FocalPoseNet, ResNetConfig};
+use focalpose::resnet::{generate_input, generate_weights, Conv3x3, FocalPoseNet, ResNetConfig};
 use focalpose::{Real, Tensor};
 
 fn bits<T: Real>(t: &Tensor<T>) -> Vec<u64> {
@@ -25,7 +25,12 @@ fn in_pool<R: Send>(n: usize, f: impl FnOnce() -> R + Send) -> R {
 }
 
 fn check<T: Real>(cfg: &ResNetConfig, shape: &[usize]) {
-    let net = FocalPoseNet::<T>::from_state_dict(cfg, &generate_weights(cfg, 11)).unwrap();
+    check_with::<T>(cfg, shape, Conv3x3::Direct)
+}
+
+fn check_with<T: Real>(cfg: &ResNetConfig, shape: &[usize], algo: Conv3x3) {
+    let mut net = FocalPoseNet::<T>::from_state_dict(cfg, &generate_weights(cfg, 11)).unwrap();
+    net.set_conv3x3(algo);
     let x: Tensor<T> = generate_input(11, "det", shape).cast();
     let reference = in_pool(1, || all_bits(&net.forward(&x, true).unwrap()));
     for n in [2, 4, 1] {
@@ -88,4 +93,14 @@ fn tiled_paths_bitwise_240x320() {
     // the task-tiled path (fixed tiles, sequential GEMMs); width/4 keeps it
     // cheap.
     check::<f32>(&ResNetConfig::resnet50().scaled(4), &[2, 6, 240, 320]);
+}
+
+#[test]
+fn winograd_bitwise_across_threads_and_batch() {
+    // 240x320 at width/4: layer1's 3x3 convolutions run as several tile
+    // blocks, layer3/4's as one; tiny inputs: tiles cut by the border.
+    for algo in [Conv3x3::Winograd2, Conv3x3::Winograd4] {
+        check_with::<f32>(&ResNetConfig::resnet50().scaled(4), &[2, 6, 240, 320], algo);
+        check_with::<f64>(&ResNetConfig::resnet34().scaled(4), &[2, 6, 20, 33], algo);
+    }
 }

@@ -8,7 +8,7 @@
 use crate::support::root;
 use focalpose::resnet::weights::{read_safetensors, AnyTensor};
 use focalpose::resnet::{
-    generate_input, generate_weights, FocalPoseNet, ForwardOutput, ResNetConfig,
+    generate_input, generate_weights, Conv3x3, FocalPoseNet, ForwardOutput, ResNetConfig,
 };
 use focalpose::{Real, Tensor};
 use std::collections::BTreeMap;
@@ -61,12 +61,46 @@ fn check_case<T: Real>(
     shape: &[usize],
     tol: f64,
 ) -> f64 {
+    check_case_with::<T>(g, tag, seed, shape, tol, Conv3x3::Direct, &[])[0]
+}
+
+fn check_case_with<T: Real>(
+    g: &BTreeMap<String, AnyTensor>,
+    tag: &str,
+    seed: u64,
+    shape: &[usize],
+    tol: f64,
+    algo: Conv3x3,
+    also: &[&str],
+) -> Vec<f64> {
     let cfg = cfg_for(tag);
     let sd = generate_weights(&cfg, seed);
-    let net = FocalPoseNet::<T>::from_state_dict(&cfg, &sd).unwrap();
+    let mut net = FocalPoseNet::<T>::from_state_dict(&cfg, &sd).unwrap();
+    net.set_conv3x3(algo);
     let x: Tensor<T> = generate_input(seed, tag, shape).cast();
     let out: ForwardOutput<T> = net.forward(&x, true).unwrap();
-    let dn = if T::BYTES == 4 { "f32" } else { "f64" };
+    let own = if T::BYTES == 4 { "f32" } else { "f64" };
+    // The golden of this precision, then those of `also` (f32 against
+    // torch f64): the worst relative error against each.
+    std::iter::once(own)
+        .chain(also.iter().copied())
+        .map(|dn| compare(g, tag, shape, tol, algo, own, dn, &out))
+        .collect()
+}
+
+/// The worst relative error of `out` (computed in `own`) against the torch
+/// `dn` golden of `tag`, each checked against `tol`.
+#[allow(clippy::too_many_arguments)]
+fn compare<T: Real>(
+    g: &BTreeMap<String, AnyTensor>,
+    tag: &str,
+    shape: &[usize],
+    tol: f64,
+    algo: Conv3x3,
+    own: &str,
+    dn: &str,
+    out: &ForwardOutput<T>,
+) -> f64 {
     let get = |k: &str| {
         g.get(&format!("{tag}/{dn}/{k}"))
             .unwrap_or_else(|| panic!("golden {tag}/{dn}/{k} missing"))
@@ -74,8 +108,11 @@ fn check_case<T: Real>(
     let mut worst = 0.0f64;
     let mut check = |what: &str, ours: Vec<f64>, reference: Vec<f64>| {
         let e = rel_err(&ours, &reference);
-        eprintln!("{tag} {dn} {what}: rel err {e:.3e}");
-        assert!(e <= tol, "{tag} {dn} {what}: rel err {e:.3e} > {tol:e}");
+        eprintln!("{tag} {own} vs torch {dn} {algo:?} {what}: rel err {e:.3e}");
+        assert!(
+            e <= tol,
+            "{tag} {own} vs torch {dn} {algo:?} {what}: rel err {e:.3e} > {tol:e}"
+        );
         worst = worst.max(e);
     };
     assert_eq!(out.outputs.shape(), &[shape[0], 10]);
@@ -152,3 +189,48 @@ fn resnet50_div16_and_resnet18_div8() {
     check_case::<f32>(&g, "r18_div8", 5, &[1, 6, 64, 96], TOL_F32);
     check_case::<f64>(&g, "r18_div8", 5, &[1, 6, 64, 96], TOL_F64);
 }
+
+/// The opt-in Winograd convolutions against the same torch goldens: f64
+/// within the f64 tolerance; f32 within the f32 tolerance of torch f32,
+/// and against torch f64 within WINOGRAD_F32_VS_F64 of the direct f32
+/// forward's own error there (docs/performance.md has the measured
+/// values).
+#[test]
+fn winograd_against_torch_goldens() {
+    let g = golden();
+    for (tag, seed, shape) in [
+        ("r50_release", 1u64, &[2usize, 6, 240, 320][..]),
+        ("r50_cars", 2, &[1, 6, 200, 300]),
+        ("r50_pix3d", 3, &[1, 6, 640, 640]),
+        ("r50_div16", 4, &[2, 6, 96, 128]),
+        ("r18_div8", 5, &[1, 6, 64, 96]),
+    ] {
+        let direct =
+            check_case_with::<f32>(&g, tag, seed, shape, TOL_F32, Conv3x3::Direct, &["f64"])[1];
+        for algo in [Conv3x3::Winograd2, Conv3x3::Winograd4] {
+            let w = check_case_with::<f32>(&g, tag, seed, shape, TOL_F32, algo, &["f64"]);
+            // f64 at 640x640 is the slowest case; the others cover f64.
+            let w64 = if tag == "r50_pix3d" {
+                "not run".to_string()
+            } else {
+                let e = check_case_with::<f64>(&g, tag, seed, shape, TOL_F64, algo, &[])[0];
+                format!("{e:.3e}")
+            };
+            eprintln!(
+                "winograd {tag} {algo:?}: f32 vs torch f32 {:.3e}, vs torch f64 {:.3e} \
+                 (direct f32 {direct:.3e}), f64 vs torch f64 {w64}",
+                w[0], w[1]
+            );
+            assert!(
+                w[1] <= WINOGRAD_F32_VS_F64 * direct,
+                "{tag} {algo:?}: f32 error against torch f64 {:.3e} > \
+                 {WINOGRAD_F32_VS_F64} x the direct forward's {direct:.3e}",
+                w[1]
+            );
+        }
+    }
+}
+
+/// Largest accepted ratio of the Winograd f32 error to the direct f32
+/// error, both against torch f64.
+const WINOGRAD_F32_VS_F64: f64 = 4.0;

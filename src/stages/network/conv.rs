@@ -24,6 +24,7 @@
 
 use super::gemm::{gemm, gemm_raw, SharedOut};
 use super::pool;
+use super::winograd::{Conv3x3, Winograd};
 use crate::Real;
 use rayon::prelude::*;
 
@@ -37,8 +38,14 @@ pub const IM2COL_MIN_COLS: usize = 512;
 /// BatchNorm epsilon (PyTorch default).
 pub const BN_EPS: f64 = 1e-5;
 
-/// Output columns per tile of a 1x1 convolution run as independent tasks.
+/// Output columns per tile of a 1x1 convolution run as independent tasks
+/// (at most; the tile count is then rounded up to a multiple of
+/// [`MIN_TASKS`]).
 pub const TILE_COLS: usize = 1024;
+
+/// Least number of output columns of an im2col chunk made smaller so that
+/// a layer has [`MIN_TASKS`] chunks.
+pub const MIN_SPLIT_COLS: usize = 128;
 
 /// Minimum number of tiles for the task-parallel path; below it one GEMM
 /// uses faer's own (output-block) parallelism.
@@ -64,6 +71,9 @@ pub struct ConvBn<T> {
     pub w: Vec<T>,
     /// Folded bias, `cout`.
     pub b: Vec<T>,
+    /// Transformed weights when this 3x3 / stride 1 / pad 1 convolution
+    /// runs as a Winograd convolution (opt-in, [`ConvBn::set_conv3x3`]).
+    pub winograd: Option<Winograd<T>>,
 }
 
 impl<T: Real> ConvBn<T> {
@@ -100,7 +110,26 @@ impl<T: Real> ConvBn<T> {
             pad,
             w,
             b,
+            winograd: None,
         }
+    }
+
+    /// Whether [`Conv3x3`] applies: 3x3, stride 1, pad 1.
+    pub fn is_3x3_s1(&self) -> bool {
+        self.k == 3 && self.stride == 1 && self.pad == 1
+    }
+
+    /// Compute this convolution with `algo` if it is a 3x3 / stride 1 /
+    /// pad 1 convolution (others are unchanged).
+    pub fn set_conv3x3(&mut self, algo: Conv3x3) {
+        if !self.is_3x3_s1() {
+            return;
+        }
+        self.winograd = match algo {
+            Conv3x3::Direct => None,
+            Conv3x3::Winograd2 => Some(Winograd::new(2, self.cin, self.cout, &self.w)),
+            Conv3x3::Winograd4 => Some(Winograd::new(4, self.cin, self.cout, &self.w)),
+        };
     }
 
     /// Output spatial size for an `h x w` input.
@@ -132,7 +161,9 @@ impl<T: Real> ConvBn<T> {
         relu: bool,
     ) -> (Vec<T>, usize, usize) {
         let (ho, wo) = self.out_size(h, w);
-        let out = if self.k == 1 && self.pad == 0 {
+        let out = if let Some(wg) = &self.winograd {
+            wg.forward(self.cin, self.cout, &self.b, x, h, w, residual, relu)
+        } else if self.k == 1 && self.pad == 0 {
             if self.stride == 1 {
                 self.forward_1x1(x, ho * wo, residual, relu)
             } else {
@@ -166,7 +197,13 @@ impl<T: Real> ConvBn<T> {
     /// tiles of [`TILE_COLS`] pixels, or one GEMM with faer's parallelism.
     fn forward_1x1(&self, src: &[T], hw: usize, residual: Option<&[T]>, relu: bool) -> Vec<T> {
         let kk = self.cin;
-        let ntasks = hw.div_ceil(TILE_COLS);
+        let mut ntasks = hw.div_ceil(TILE_COLS);
+        let mut tile = TILE_COLS;
+        // A multiple of MIN_TASKS tiles, so 2 or 4 threads get equal shares.
+        if ntasks >= MIN_TASKS {
+            tile = hw.div_ceil(ntasks.next_multiple_of(MIN_TASKS));
+            ntasks = hw.div_ceil(tile);
+        }
         if ntasks >= MIN_TASKS {
             return self.forward_tiles(
                 hw,
@@ -174,8 +211,8 @@ impl<T: Real> ConvBn<T> {
                 residual,
                 relu,
                 |t| {
-                    let c0 = t * TILE_COLS;
-                    (c0, (hw - c0).min(TILE_COLS))
+                    let c0 = t * tile;
+                    (c0, (hw - c0).min(tile))
                 },
                 |_, c0, n, out| {
                     // SAFETY: (forward_tiles) `out` is this tile's first output
@@ -221,10 +258,23 @@ impl<T: Real> ConvBn<T> {
         let kk = self.cin * self.k * self.k;
         // Chunks of about IM2COL_LIMIT elements (cache-sized), but at
         // least IM2COL_MIN_COLS output columns so each GEMM stays large.
-        let rows_per_chunk = (IM2COL_LIMIT / (kk * wo))
+        let mut rows_per_chunk = (IM2COL_LIMIT / (kk * wo))
             .max(IM2COL_MIN_COLS.div_ceil(wo))
             .clamp(1, ho);
-        let nchunks = ho.div_ceil(rows_per_chunk);
+        // Layers with few rows still get MIN_TASKS chunks when each keeps
+        // at least MIN_SPLIT_COLS columns (the column boundaries do not
+        // change any output's bits: each output column's reduction is the
+        // same for any chunking).
+        let r4 = ho.div_ceil(MIN_TASKS);
+        if r4 * wo >= MIN_SPLIT_COLS {
+            rows_per_chunk = rows_per_chunk.min(r4);
+        }
+        let mut nchunks = ho.div_ceil(rows_per_chunk);
+        // A multiple of MIN_TASKS chunks, so 2 or 4 threads get equal shares.
+        if nchunks >= MIN_TASKS {
+            rows_per_chunk = ho.div_ceil(nchunks.next_multiple_of(MIN_TASKS));
+            nchunks = ho.div_ceil(rows_per_chunk);
+        }
         if nchunks >= MIN_TASKS {
             // Each task builds its own im2col chunk (in a reused per-thread
             // buffer, kept in cache) and runs a sequential GEMM into its

@@ -20,9 +20,11 @@ pub mod gemm;
 pub mod generate;
 pub mod layers;
 mod pool;
+pub mod winograd;
 
 pub use crate::io::checkpoint::StateDict;
 pub use generate::{generate_input, generate_weights};
+pub use winograd::Conv3x3;
 
 use crate::{Error, Real, Result, Tensor};
 use layers::{global_avg_pool, maxpool3s2, ConvBn, Linear};
@@ -263,6 +265,28 @@ fn timed<R>(prof: &mut Prof<'_>, kind: &'static str, macs: u64, f: impl FnOnce()
     }
 }
 
+/// The profile's name for a block convolution: `conv1x1` / `conv3x3`, or
+/// with `FOCALPOSE_PROFILE_SPLIT` set, per stage (`c1_l1` .. `c1_l4`,
+/// `c3x3_64` .. `c3x3_512` for stride 1, `c3x3_s2`).
+fn kind_of<T>(c: &ConvBn<T>) -> &'static str {
+    if std::env::var_os("FOCALPOSE_PROFILE_SPLIT").is_none() {
+        return if c.k == 1 { "conv1x1" } else { "conv3x3" };
+    }
+    match (c.k, c.stride, c.cin.min(c.cout)) {
+        (1, _, 64) => "c1_l1",
+        (1, _, 128) => "c1_l2",
+        (1, _, 256) => "c1_l3",
+        (1, _, 512) => "c1_l4",
+        (1, _, _) => "c1_other",
+        (_, 1, 64) => "c3x3_64",
+        (_, 1, 128) => "c3x3_128",
+        (_, 1, 256) => "c3x3_256",
+        (_, 1, 512) => "c3x3_512",
+        (_, 1, _) => "c3x3_other",
+        _ => "c3x3_s2",
+    }
+}
+
 impl<T: Real> Block<T> {
     fn forward(&self, x: &[T], h: usize, w: usize, prof: &mut Prof<'_>) -> (Vec<T>, usize, usize) {
         let identity_owned: Option<Vec<T>> = self.downsample.as_ref().map(|d| {
@@ -279,7 +303,7 @@ impl<T: Real> Block<T> {
                 None => (x, h, w),
             };
             let res = if i + 1 == n { Some(identity) } else { None };
-            let kind = if c.k == 1 { "conv1x1" } else { "conv3x3" };
+            let kind = if prof.is_some() { kind_of(c) } else { "" };
             let next = timed(prof, kind, c.macs(ih, iw), || {
                 c.forward(input, ih, iw, res, true)
             });
@@ -397,6 +421,18 @@ impl<T: Real> FocalPoseNet<T> {
             pose_fc,
             focal_fc,
         })
+    }
+
+    /// Compute every 3x3 / stride 1 / pad 1 convolution with `algo`
+    /// ([`Conv3x3::Direct`], the reference, is the default).
+    pub fn set_conv3x3(&mut self, algo: Conv3x3) {
+        for stage in &mut self.stages {
+            for b in stage {
+                for c in &mut b.convs {
+                    c.set_conv3x3(algo);
+                }
+            }
+        }
     }
 
     /// The configuration.
