@@ -106,7 +106,12 @@ def interleaved(a, d, sess, xn, sd, gflop, h, w):
     runs = {"onnxruntime": [], "focalpose f32": [], "focalpose f64": []}
     for algo in a.conv3x3:
         runs[f"f32 {algo}"] = []
+    if a.baseline_binary:
+        runs["baseline f32"] = []
+        base = [a.baseline_binary] + cmd[1:]
     for _ in range(a.rounds):
+        if a.baseline_binary:
+            runs["baseline f32"].append(rust_forward(a, base, env))
         runs["onnxruntime"].append(timeit(lambda: sess.run(None, {name: xn}), a.repeat))
         runs["focalpose f32"].append(rust_forward(a, cmd, env))
         runs["focalpose f64"].append(rust_forward(a, cmd + ["--f64"], env))
@@ -218,6 +223,8 @@ def main():
     ap.add_argument("--rounds", type=int, default=0,
                     help="interleave onnxruntime and the Rust CLI (f32 and f64) for this many rounds of "
                          "--repeat runs each (a fairer comparison on a shared, loaded machine); skips torch")
+    ap.add_argument("--baseline-binary", default=None,
+                    help="with --rounds: also time this (older) focalpose binary's f32 forward in each round")
     ap.add_argument("--conv3x3", action="append", default=[],
                     help="with --rounds: also time `forward --conv3x3 ALGO` (winograd2, winograd4); repeatable")
     ap.add_argument("--render", action="store_true",

@@ -44,9 +44,21 @@ fn print_profile<T: Real>(net: &FocalPoseNet<T>, x: &Tensor<T>, label: &str, thr
     }
     let total: f64 = best.iter().map(|b| b.2).sum();
     let macs: u64 = best.iter().map(|b| b.1).sum();
+    // The whole forward as the CLI times it: min and median of 7.
+    let mut whole: Vec<f64> = (0..7)
+        .map(|_| {
+            let t0 = std::time::Instant::now();
+            p.install(|| net.forward(x, false).unwrap());
+            t0.elapsed().as_secs_f64()
+        })
+        .collect();
+    whole.sort_by(f64::total_cmp);
     eprintln!(
-        "profile {label} {threads} thr: total {:.1} ms, {:.1} GFLOP, {:.1} GFLOP/s",
+        "profile {label} {threads} thr: total {:.1} ms (sum of per-kind minima; whole forward \
+         min {:.1} median {:.1} ms), {:.1} GFLOP, {:.1} GFLOP/s",
         total * 1e3,
+        whole[0] * 1e3,
+        whole[3] * 1e3,
         2.0 * macs as f64 / 1e9,
         2.0 * macs as f64 / 1e9 / total
     );

@@ -98,15 +98,18 @@ pub fn main() -> i32 {
             return 2;
         }
     }
-    let result = match cli.command {
+    // The command runs on a worker of the global rayon pool: from the main
+    // thread, every parallel loop (hundreds per network forward) would be
+    // injected into the pool and wait for a sleeping worker to wake.
+    let result = rayon::scope(|_| match cli.command {
         Command::Run(a) => run::run(a),
         Command::Demo(a) => demo::run(a),
         Command::Compare(a) => compare::run(a),
-        Command::Render(a) => return render::run(&a),
+        Command::Render(a) => Ok(render::run(&a)),
         Command::Forward(a) => forward::run(&a).map(|()| 0),
         Command::Eval(a) => eval::run(a),
         Command::Synth(a) => synth::run(a),
-    };
+    });
     match result {
         Ok(code) => code,
         Err(e) => {

@@ -558,6 +558,16 @@ impl<T: Real> FocalPoseNet<T> {
     /// after the other with the same code, so each sample's bits do not
     /// depend on the rest of the batch nor on the rayon thread count.
     pub fn forward(&self, input: &Tensor<T>, taps: bool) -> Result<ForwardOutput<T>> {
+        // On a pool worker: called from outside the pool (a CLI's main
+        // thread), every parallel loop of the forward would be injected
+        // into the pool and wait for a sleeping worker to wake.
+        if rayon::current_thread_index().is_none() {
+            return rayon::scope(|_| self.forward_on_worker(input, taps));
+        }
+        self.forward_on_worker(input, taps)
+    }
+
+    fn forward_on_worker(&self, input: &Tensor<T>, taps: bool) -> Result<ForwardOutput<T>> {
         let (n, h, w) = self.check_input(input)?;
         let per = self.cfg.in_channels * h * w;
         let no = self.cfg.n_outputs();
