@@ -72,6 +72,11 @@ pub struct EvalArgs {
     /// Width divisor of a reduced-width network (1 = full width).
     #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=64))]
     pub width_divisor: u32,
+    /// How the networks compute their 3x3 / stride 1 convolutions
+    /// (`direct`: the reference; `winograd2` / `winograd4`: faster, rounds
+    /// differently; docs/performance.md).
+    #[arg(long, value_enum, default_value = "direct")]
+    pub conv3x3: super::run::Conv3x3Arg,
     /// Predictor of a pipeline run (network: float32, like the released
     /// code).
     #[arg(long, value_enum, default_value = "oracle")]
@@ -302,6 +307,7 @@ fn run_pipeline(
             _ => None,
         },
         net: a.arch.config(a.width_divisor as usize),
+        conv3x3: a.conv3x3.into(),
     };
     run_dataset_as(ds, meshes, config, &spec, shard, !a.quiet)
 }

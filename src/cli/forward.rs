@@ -44,8 +44,8 @@ pub struct ForwardArgs {
     /// reference, whose bits the goldens hold), `winograd2` (Winograd
     /// F(2x2, 3x3)) or `winograd4` (F(4x4, 3x3)); the Winograd modes are
     /// faster and round differently (docs/performance.md gives their error).
-    #[arg(long, default_value = "direct")]
-    pub conv3x3: String,
+    #[arg(long, value_enum, default_value = "direct")]
+    pub conv3x3: super::run::Conv3x3Arg,
     /// Replace an existing regular file at -o.
     #[arg(long)]
     pub force: bool,
@@ -97,15 +97,7 @@ fn run_net<T: Real>(
 /// Run the subcommand.
 pub fn run(args: &ForwardArgs) -> Result<()> {
     let cfg = config(args)?;
-    let algo = Conv3x3::parse(&args.conv3x3).ok_or_else(|| {
-        Error::invalid(
-            "--conv3x3",
-            format!(
-                "{:?} (expected direct, winograd2 or winograd4)",
-                args.conv3x3
-            ),
-        )
-    })?;
+    let algo: Conv3x3 = args.conv3x3.into();
     crate::io::fs::check_input_file("--weights", &args.weights)?;
     crate::io::fs::check_input_file("--input", &args.input)?;
     crate::io::fs::check_outputs(

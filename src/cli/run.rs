@@ -12,7 +12,7 @@ use crate::io::picture::Picture;
 use crate::pipeline::frames::{oracle_target, result_json, to_processed_frame, Processed};
 use crate::pipeline::inputs::{RecordedRun, RunInputs};
 use crate::pipeline::{DumpLevel, Observation, Pipeline, Predictor, Step};
-use crate::stages::network::ResNetConfig;
+use crate::stages::network::{Conv3x3, ResNetConfig};
 use crate::stages::render::Renderer;
 use crate::synth::overlay::prediction_panel;
 use crate::{BBox, Error, Intrinsics, Pose, Real, Result};
@@ -37,6 +37,29 @@ impl Arch {
             c.scaled(divisor)
         } else {
             c
+        }
+    }
+}
+
+/// `--conv3x3` values: how the network's 3x3 / stride 1 convolutions are
+/// computed (docs/spec.md 3).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
+pub enum Conv3x3Arg {
+    /// im2col + GEMM, the reference (the goldens' bits).
+    #[default]
+    Direct,
+    /// Winograd F(2x2, 3x3): faster, rounds differently.
+    Winograd2,
+    /// Winograd F(4x4, 3x3): rounds differently.
+    Winograd4,
+}
+
+impl From<Conv3x3Arg> for Conv3x3 {
+    fn from(a: Conv3x3Arg) -> Self {
+        match a {
+            Conv3x3Arg::Direct => Conv3x3::Direct,
+            Conv3x3Arg::Winograd2 => Conv3x3::Winograd2,
+            Conv3x3Arg::Winograd4 => Conv3x3::Winograd4,
         }
     }
 }
@@ -118,6 +141,11 @@ pub struct RunArgs {
     /// as they were trained).
     #[arg(long, conflicts_with_all = ["coarse", "refiner", "replay", "oracle_pose"])]
     pub trained: bool,
+    /// How the networks compute their 3x3 / stride 1 convolutions
+    /// (`direct`: the reference; `winograd2` / `winograd4`: faster, rounds
+    /// differently; docs/performance.md).
+    #[arg(long, value_enum, default_value = "direct")]
+    pub conv3x3: Conv3x3Arg,
     /// Network layout of the weights.
     #[arg(long, value_enum, default_value = "resnet50")]
     pub arch: Arch,
@@ -526,6 +554,7 @@ fn run_typed<T: Real + IntoDumpData>(args: &RunArgs, prep: Prepared<'_>) -> Resu
             None,
         )
     };
+    let choice = choice.with_conv3x3(args.conv3x3.into());
     let mut predictor: Box<dyn Predictor<T>> = choice.make(target, 0)?;
     let annotate = |dump: &mut Dump| inputs.annotate(dump, &map);
     let mut writer = args.dump.as_deref().map(DumpWriter::create).transpose()?;

@@ -12,7 +12,7 @@ use crate::pipeline::{
     IterationInput, NetworkPredictor, OraclePredictor, Prediction, Predictor, ReplayPredictor,
     RunGeometry,
 };
-use crate::stages::network::{FocalPoseNet, ResNetConfig, StateDict};
+use crate::stages::network::{Conv3x3, FocalPoseNet, ResNetConfig, StateDict};
 use crate::{Error, Intrinsics, Pose, Real, Result};
 
 /// The oracle's inverse update perturbed by seeded Gaussian noise: each of
@@ -149,6 +149,25 @@ impl<T: Real> PredictorChoice<T> {
                 Some((c, r)) => Self::network(cfg, c, r),
                 None => Self::trained(),
             },
+        }
+    }
+
+    /// The same choice with the networks' 3x3 / stride 1 convolutions
+    /// computed by `algo` (other choices are unchanged).
+    pub fn with_conv3x3(self, algo: Conv3x3) -> Self {
+        match self {
+            PredictorChoice::Network { coarse, refiner } => {
+                let set = |n: Arc<FocalPoseNet<T>>| {
+                    let mut n = Arc::unwrap_or_clone(n);
+                    n.set_conv3x3(algo);
+                    Arc::new(n)
+                };
+                PredictorChoice::Network {
+                    coarse: set(coarse),
+                    refiner: set(refiner),
+                }
+            }
+            other => other,
         }
     }
 

@@ -24,7 +24,7 @@ use crate::eval::shard::shard_indices;
 use crate::io::picture::Picture;
 use crate::pipeline::MeshPoints;
 use crate::pipeline::{DumpLevel, Observation, Pipeline};
-use crate::stages::network::ResNetConfig;
+use crate::stages::network::{Conv3x3, ResNetConfig};
 use crate::stages::render::Renderer;
 use crate::{BBox, Config, DatasetKind, Error, Intrinsics, Pose, Profile, Real, Result};
 
@@ -224,6 +224,8 @@ pub struct PredictorSpec<'a> {
     pub weights: Option<(&'a Path, &'a Path)>,
     /// Their network layout.
     pub net: ResNetConfig,
+    /// How the networks compute their 3x3 / stride 1 convolutions.
+    pub conv3x3: Conv3x3,
 }
 
 /// [`run_dataset`] with the predictor `spec` names, in its precision: the
@@ -251,7 +253,8 @@ pub fn run_dataset_as(
             spec.seed,
             spec.weights,
             &spec.net,
-        )?;
+        )?
+        .with_conv3x3(spec.conv3x3);
         let opts = RunOptions {
             config,
             predictor,

@@ -118,10 +118,8 @@ fn embedded_weights_are_the_committed_files() {
     }
 }
 
-#[test]
-fn run_trained_on_a_heldout_image_is_the_eval_run() {
-    // `run --trained` on held-out image 0 (its file is the eval dataset's
-    // image 0) gives the estimate `eval` scored for that image.
+/// `(e_t, e_f)` of `run --trained` (plus `extra`) on held-out image 0.
+fn run_trained_heldout_0(extra: &[&str]) -> (f64, f64) {
     let gt: serde_json::Value = serde_json::from_str(
         &std::fs::read_to_string(root().join("golden/train/heldout.json")).unwrap(),
     )
@@ -145,6 +143,7 @@ fn run_trained_on_a_heldout_image_is_the_eval_run() {
             "--mesh",
             "golden/meshes/toy_chair/chair.obj",
         ])
+        .args(extra)
         .arg("--image")
         .arg(im["image"].as_str().unwrap())
         .arg("--box")
@@ -171,6 +170,14 @@ fn run_trained_on_a_heldout_image_is_the_eval_run() {
     let tg: Vec<f64> = (0..3).map(|i| im["TCO"][i][3].as_f64().unwrap()).collect();
     let norm = |v: [f64; 3]| (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
     let e_t = norm([t[0] - tg[0], t[1] - tg[1], t[2] - tg[2]]) / norm([tg[0], tg[1], tg[2]]);
+    (e_t, e_f)
+}
+
+#[test]
+fn run_trained_on_a_heldout_image_is_the_eval_run() {
+    // `run --trained` on held-out image 0 (its file is the eval dataset's
+    // image 0) gives the estimate `eval` scored for that image.
+    let (e_t, e_f) = run_trained_heldout_0(&[]);
     let committed = errors(&root().join("golden/train/heldout_eval/errors.csv"));
     let (id, g) = &committed[0];
     assert_eq!(id, "img/chair/0000.png");
@@ -184,4 +191,14 @@ fn run_trained_on_a_heldout_image_is_the_eval_run() {
         "e_f {e_f} vs eval {}",
         g[2]
     );
+    // The opt-in Winograd convolutions: their rounding, carried through 16
+    // iterations of a loop that wanders near its solution, moves the
+    // estimate by up to about 1 % (measured: e_t 0.0070 direct, 0.0070
+    // winograd2, 0.0069 winograd4; e_f 0.0016, 0.0093, 0.0048); it still
+    // lands on the object.
+    for algo in ["winograd2", "winograd4"] {
+        let (wt, wf) = run_trained_heldout_0(&["--conv3x3", algo]);
+        eprintln!("{algo}: e_t {wt} (direct {e_t}), e_f {wf} (direct {e_f})");
+        assert!(wt < 0.03 && wf < 0.03, "{algo}: e_t {wt}, e_f {wf}");
+    }
 }
