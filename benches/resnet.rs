@@ -27,9 +27,14 @@ fn pool(n: usize) -> rayon::ThreadPool {
 fn print_profile<T: Real>(net: &FocalPoseNet<T>, x: &Tensor<T>, label: &str, threads: usize) {
     let s = x.shape();
     let p = pool(threads);
-    // Warm up, then keep the best of 3 per kind.
+    // Warm up, then keep the best of 3 per kind (FOCALPOSE_PROFILE_REPS:
+    // more, for a noisy machine).
+    let reps: usize = std::env::var("FOCALPOSE_PROFILE_REPS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(3);
     let mut best: Vec<(&'static str, u64, f64)> = Vec::new();
-    for _ in 0..4 {
+    for _ in 0..=reps {
         let prof = p.install(|| net.profile(x.data(), s[2], s[3]));
         if best.is_empty() {
             best = prof.kinds;
@@ -44,8 +49,8 @@ fn print_profile<T: Real>(net: &FocalPoseNet<T>, x: &Tensor<T>, label: &str, thr
     }
     let total: f64 = best.iter().map(|b| b.2).sum();
     let macs: u64 = best.iter().map(|b| b.1).sum();
-    // The whole forward as the CLI times it: min and median of 7.
-    let mut whole: Vec<f64> = (0..7)
+    // The whole forward as the CLI times it: min and median of 7 (or more).
+    let mut whole: Vec<f64> = (0..reps.max(7))
         .map(|_| {
             let t0 = std::time::Instant::now();
             p.install(|| net.forward(x, false).unwrap());
@@ -58,7 +63,7 @@ fn print_profile<T: Real>(net: &FocalPoseNet<T>, x: &Tensor<T>, label: &str, thr
          min {:.1} median {:.1} ms), {:.1} GFLOP, {:.1} GFLOP/s",
         total * 1e3,
         whole[0] * 1e3,
-        whole[3] * 1e3,
+        whole[whole.len() / 2] * 1e3,
         2.0 * macs as f64 / 1e9,
         2.0 * macs as f64 / 1e9 / total
     );

@@ -301,27 +301,29 @@ impl<T: Real> Plan<'_, T> {
         let (h, w, cin, cout) = (self.h, self.w, self.cin, self.cout);
         let nb = (r1 - r0) * tw;
         // Padded row length: a zero column on the left, zeros after the
-        // image up to whole tiles plus one (so every phase below has tw + 1
-        // elements).
+        // image up to whole tiles plus one (tw + 1 groups of M columns).
         let wp = (tw + 1) * M;
-        // V: N^2 x cin x nb; every element is written below.
         let nty = r1 - r0;
-        // Padded input rows r0*M - 1 .. r1*M + 1 (hp rows of wp).
-        let hp = nty * M + 2;
-        // Flat length of the vertical pass: rows 0 ..= (nty - 1) * M.
-        let lv = ((nty - 1) * M + 1) * wp;
-        let lh = nty * wp;
+        // Padded input rows r0*M - 1 .. (r1 + 1)*M - 1, phase-major: row
+        // q*M + p of the block is row q of phase p (nty + 1 rows each), so
+        // that padded row tyl*M + k is row tyl + k / M of phase k % M.
+        let prow = (nty + 1) * wp;
+        // Columns likewise: column tx*M + l of a row is element tx + l / M of
+        // its phase l % M (tw + 1 per row).
+        let q = tw + 1;
+        let lh = nty * q;
         let mut v = pool::scratch::<T>(N * N * cin * nb);
         {
             let vptr = SharedOut(v.as_mut_ptr());
             (0..cin).into_par_iter().for_each_init(
-                || vec![T::zero(); hp * wp + lv + (lh + N) + lh],
+                || vec![T::zero(); M * prow + nty * wp + M * lh + lh],
                 |buf, ci| {
                     let src = &x[ci * h * w..(ci + 1) * h * w];
-                    let (pl, rest) = buf.split_at_mut(hp * wp);
-                    let (a, rest) = rest.split_at_mut(lv);
-                    let (tr, bh) = rest.split_at_mut(lh + N);
-                    for (r, row) in pl.chunks_exact_mut(wp).enumerate() {
+                    let (pl, rest) = buf.split_at_mut(M * prow);
+                    let (tr, rest) = rest.split_at_mut(nty * wp);
+                    let (ph, bh) = rest.split_at_mut(M * lh);
+                    for r in 0..(nty + 1) * M {
+                        let row = &mut pl[(r % M) * prow + (r / M) * wp..][..wp];
                         let iy = (r0 * M + r) as isize - 1;
                         if iy < 0 || iy >= h as isize {
                             row.fill(T::zero());
@@ -334,29 +336,35 @@ impl<T: Real> Plan<'_, T> {
                     }
                     let pl = &*pl;
                     for i in 0..N {
-                        // Down the columns, all rows at once (every row, of
-                        // which rows M * tyl are kept):
-                        // a[r][x] = sum_k BT[i][k] pl[r + k][x].
-                        combine(&t.bt[i], |k| &pl[k * wp..k * wp + lv], a);
-                        for (tyl, dst) in tr[..lh].chunks_exact_mut(wp).enumerate() {
-                            dst.copy_from_slice(&a[tyl * M * wp..(tyl * M + 1) * wp]);
+                        // Down the columns, the nty kept rows at once:
+                        // tr[tyl][x] = sum_k BT[i][k] padded[tyl*M + k][x].
+                        combine(
+                            &t.bt[i],
+                            |k| &pl[(k % M) * prow + (k / M) * wp..][..nty * wp],
+                            tr,
+                        );
+                        // Column phases: ph[p][tyl][g] = tr[tyl][g*M + p].
+                        for (tyl, row) in tr.chunks_exact(wp).enumerate() {
+                            for (g, c) in row.chunks_exact(M).enumerate() {
+                                for (p, &val) in c.iter().enumerate() {
+                                    ph[p * lh + tyl * q + g] = val;
+                                }
+                            }
                         }
-                        let tr = &*tr;
+                        let ph = &*ph;
                         for j in 0..N {
-                            // Along the rows (every column, of which columns
-                            // M * tx are kept; tr has N zeros past its end):
-                            // bh[f] = sum_l BT[j][l] tr[f + l].
-                            combine(&t.bt[j], |l| &tr[l..l + lh], bh);
+                            // Along the rows, every tile of the block at once
+                            // (the last element of each row of q is unused):
+                            // bh[tyl][tx] = sum_l BT[j][l] tr[tyl][tx*M + l].
+                            let n = lh - 1;
+                            combine(&t.bt[j], |l| &ph[(l % M) * lh + l / M..][..n], &mut bh[..n]);
                             let off = ((i * N + j) * cin + ci) * nb;
                             // SAFETY: elements (xi, ci, 0..nb) of V, written by
                             // this task only (its channel ci); V holds
                             // initialised (stale) values.
                             let dst = unsafe { std::slice::from_raw_parts_mut(vptr.at(off), nb) };
                             for (tyl, d) in dst.chunks_exact_mut(tw).enumerate() {
-                                let s = &bh[tyl * wp..tyl * wp + tw * M];
-                                for (dd, c) in d.iter_mut().zip(s.chunks_exact(M)) {
-                                    *dd = c[0];
-                                }
+                                d.copy_from_slice(&bh[tyl * q..tyl * q + tw]);
                             }
                         }
                     }
