@@ -81,60 +81,36 @@ fn forward_cli_matches_golden() {
         )],
     )
     .unwrap();
-    let st = Command::new(crate::support::EXE)
-        .arg("forward")
-        .arg("--weights")
-        .arg(root().join("golden/resnet/r50_div16.pth.tar"))
-        .arg("--input")
-        .arg(&bad)
-        .arg("-o")
-        .arg(dir.join("never.safetensors"))
-        .args(["--width-divisor", "16"])
-        .status()
-        .unwrap();
-    assert_eq!(st.code(), Some(2));
+    // `forward` with the width/16 weights on `input` and `extra` flags.
+    let forward = |input: &std::path::Path, extra: &[&str]| {
+        Command::new(crate::support::EXE)
+            .arg("forward")
+            .arg("--weights")
+            .arg(root().join("golden/resnet/r50_div16.pth.tar"))
+            .arg("--input")
+            .arg(input)
+            .arg("-o")
+            .arg(dir.join("never.safetensors"))
+            .args(extra)
+            .output()
+            .unwrap()
+    };
+    assert_eq!(
+        forward(&bad, &["--width-divisor", "16"]).status.code(),
+        Some(2)
+    );
     // Input of another spatial size than required: exit status 2.
-    let st = Command::new(crate::support::EXE)
-        .arg("forward")
-        .arg("--weights")
-        .arg(root().join("golden/resnet/r50_div16.pth.tar"))
-        .arg("--input")
-        .arg(&inp)
-        .arg("-o")
-        .arg(dir.join("never.safetensors"))
-        .args(["--width-divisor", "16", "--size", "240x320"])
-        .status()
-        .unwrap();
-    assert_eq!(st.code(), Some(2));
+    let o = forward(&inp, &["--width-divisor", "16", "--size", "240x320"]);
+    assert_eq!(o.status.code(), Some(2));
     // An unknown --conv3x3: exit status 2, the flag and value named.
-    let o = Command::new(crate::support::EXE)
-        .arg("forward")
-        .arg("--weights")
-        .arg(root().join("golden/resnet/r50_div16.pth.tar"))
-        .arg("--input")
-        .arg(&inp)
-        .arg("-o")
-        .arg(dir.join("never.safetensors"))
-        .args(["--width-divisor", "16", "--conv3x3", "winograd3"])
-        .output()
-        .unwrap();
+    let o = forward(&inp, &["--width-divisor", "16", "--conv3x3", "winograd3"]);
     assert_eq!(o.status.code(), Some(2));
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(
         err.contains("--conv3x3") && err.contains("winograd3"),
         "{err}"
     );
-    assert!(!dir.join("never.safetensors").exists());
     // Weights for another width: exit status 2.
-    let st = Command::new(crate::support::EXE)
-        .arg("forward")
-        .arg("--weights")
-        .arg(root().join("golden/resnet/r50_div16.pth.tar"))
-        .arg("--input")
-        .arg(&inp)
-        .arg("-o")
-        .arg(dir.join("never.safetensors"))
-        .status()
-        .unwrap();
-    assert_eq!(st.code(), Some(2));
+    assert_eq!(forward(&inp, &[]).status.code(), Some(2));
+    assert!(!dir.join("never.safetensors").exists());
 }
