@@ -38,14 +38,8 @@ pub const IM2COL_MIN_COLS: usize = 512;
 /// BatchNorm epsilon (PyTorch default).
 pub const BN_EPS: f64 = 1e-5;
 
-/// Output columns per tile of a 1x1 convolution run as independent tasks
-/// (at most; the tile count is then rounded up to a multiple of
-/// [`MIN_TASKS`]).
+/// Output columns per tile of a 1x1 convolution run as independent tasks.
 pub const TILE_COLS: usize = 1024;
-
-/// Least number of output columns of an im2col chunk made smaller so that
-/// a layer has [`MIN_TASKS`] chunks.
-pub const MIN_SPLIT_COLS: usize = 128;
 
 /// Minimum number of tiles for the task-parallel path; below it one GEMM
 /// uses faer's own (output-block) parallelism.
@@ -197,13 +191,7 @@ impl<T: Real> ConvBn<T> {
     /// tiles of [`TILE_COLS`] pixels, or one GEMM with faer's parallelism.
     fn forward_1x1(&self, src: &[T], hw: usize, residual: Option<&[T]>, relu: bool) -> Vec<T> {
         let kk = self.cin;
-        let mut ntasks = hw.div_ceil(TILE_COLS);
-        let mut tile = TILE_COLS;
-        // A multiple of MIN_TASKS tiles, so 2 or 4 threads get equal shares.
-        if ntasks >= MIN_TASKS {
-            tile = hw.div_ceil(ntasks.next_multiple_of(MIN_TASKS));
-            ntasks = hw.div_ceil(tile);
-        }
+        let ntasks = hw.div_ceil(TILE_COLS);
         if ntasks >= MIN_TASKS {
             return self.forward_tiles(
                 hw,
@@ -211,8 +199,8 @@ impl<T: Real> ConvBn<T> {
                 residual,
                 relu,
                 |t| {
-                    let c0 = t * tile;
-                    (c0, (hw - c0).min(tile))
+                    let c0 = t * TILE_COLS;
+                    (c0, (hw - c0).min(TILE_COLS))
                 },
                 |_, c0, n, out| {
                     // SAFETY: (forward_tiles) `out` is this tile's first output
@@ -258,23 +246,10 @@ impl<T: Real> ConvBn<T> {
         let kk = self.cin * self.k * self.k;
         // Chunks of about IM2COL_LIMIT elements (cache-sized), but at
         // least IM2COL_MIN_COLS output columns so each GEMM stays large.
-        let mut rows_per_chunk = (IM2COL_LIMIT / (kk * wo))
+        let rows_per_chunk = (IM2COL_LIMIT / (kk * wo))
             .max(IM2COL_MIN_COLS.div_ceil(wo))
             .clamp(1, ho);
-        // Layers with few rows still get MIN_TASKS chunks when each keeps
-        // at least MIN_SPLIT_COLS columns (the column boundaries do not
-        // change any output's bits: each output column's reduction is the
-        // same for any chunking).
-        let r4 = ho.div_ceil(MIN_TASKS);
-        if r4 * wo >= MIN_SPLIT_COLS {
-            rows_per_chunk = rows_per_chunk.min(r4);
-        }
-        let mut nchunks = ho.div_ceil(rows_per_chunk);
-        // A multiple of MIN_TASKS chunks, so 2 or 4 threads get equal shares.
-        if nchunks >= MIN_TASKS {
-            rows_per_chunk = ho.div_ceil(nchunks.next_multiple_of(MIN_TASKS));
-            nchunks = ho.div_ceil(rows_per_chunk);
-        }
+        let nchunks = ho.div_ceil(rows_per_chunk);
         if nchunks >= MIN_TASKS {
             // Each task builds its own im2col chunk (in a reused per-thread
             // buffer, kept in cache) and runs a sequential GEMM into its

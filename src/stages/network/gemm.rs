@@ -120,39 +120,6 @@ pub fn gemm<T: Real>(
         return;
     }
     assert!(c.len() >= (m - 1) * ldc + n, "gemm output too small");
-    // With several threads: row blocks of C as tasks, each a sequential
-    // faer GEMM (faer's own split of these shapes scales poorly on 2
-    // threads). Each output's reduction is the same as in one GEMM.
-    if rayon::current_num_threads() > 1 && m >= 2 * ROW_BLOCK && n > 1 {
-        use rayon::prelude::*;
-        let rb = m.div_ceil(MAX_ROW_BLOCKS).div_ceil(ROW_BLOCK) * ROW_BLOCK;
-        let cptr = SharedOut(c.as_mut_ptr());
-        (0..m.div_ceil(rb)).into_par_iter().for_each(|i| {
-            let r0 = i * rb;
-            let nr = rb.min(m - r0);
-            // SAFETY: rows r0..r0+nr of `c`, written by this task only.
-            unsafe {
-                gemm_raw(
-                    nr,
-                    n,
-                    k,
-                    &a[r0 * lda..],
-                    lda,
-                    b,
-                    ldb,
-                    cptr.at(r0 * ldc),
-                    ldc,
-                    faer::Par::Seq,
-                )
-            }
-        });
-        return;
-    }
     // SAFETY: `c` is an exclusive borrow covering the m x n block.
     unsafe { gemm_raw(m, n, k, a, lda, b, ldb, c.as_mut_ptr(), ldc, par()) }
 }
-
-/// Rows per block of a row-split GEMM are a multiple of this.
-const ROW_BLOCK: usize = 16;
-/// Most row blocks of a row-split GEMM.
-const MAX_ROW_BLOCKS: usize = 8;
