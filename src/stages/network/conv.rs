@@ -475,7 +475,7 @@ impl<T: Real> ConvBn<T> {
 }
 
 /// `row = relu?(row (+ res))`, elementwise in index order.
-fn finish_row<T: Real>(row: &mut [T], res: Option<&[T]>, relu: bool) {
+pub(super) fn finish_row<T: Real>(row: &mut [T], res: Option<&[T]>, relu: bool) {
     // NaN (and -0.0) pass through the ReLU (as in torch.relu); validated
     // inputs never produce a NaN, and the outputs are checked finite. A
     // select, not a branch, so the loops vectorise; residual and ReLU in one

@@ -20,6 +20,7 @@
 //! and each GEMM is a sequential faer call (whose reduction order does not
 //! depend on the thread count) into its own block.
 
+use super::conv::finish_row;
 use super::gemm::{gemm_raw, SharedOut};
 use super::pool;
 use crate::Real;
@@ -402,7 +403,6 @@ impl<T: Real> Plan<'_, T> {
         (0..cout).into_par_iter().for_each_init(
             || vec![T::zero(); (N * M + M * M) * nb + tw * M],
             |buf, co| {
-                let z = T::zero();
                 let bias = self.bias[co];
                 let (s, rest) = buf.split_at_mut(N * M * nb);
                 let (ya, yrow) = rest.split_at_mut(M * M * nb);
@@ -443,19 +443,16 @@ impl<T: Real> Plan<'_, T> {
                             }
                         }
                         let orow = co * h * w + oy * w;
-                        let res = self.residual.map(|r| &r[orow..orow + w]);
-                        for ox in 0..w {
-                            let mut y = yrow[ox] + bias;
-                            if let Some(r) = res {
-                                y += r[ox];
-                            }
-                            if self.relu {
-                                y = if y < z { z } else { y };
-                            }
+                        for (ox, &y) in yrow[..w].iter().enumerate() {
                             // SAFETY: output (co, oy, ox), written by this task
                             // only (channel co of this block's rows).
-                            unsafe { optr.at(orow + ox).write(y) };
+                            unsafe { optr.at(orow + ox).write(y + bias) };
                         }
+                        // SAFETY: the row's w elements were just written, by
+                        // this task only.
+                        let row = unsafe { std::slice::from_raw_parts_mut(optr.at(orow), w) };
+                        let res = self.residual.map(|r| &r[orow..orow + w]);
+                        finish_row(row, res, self.relu);
                     }
                 }
             },
