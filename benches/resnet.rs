@@ -147,17 +147,24 @@ fn bench(c: &mut Criterion) {
     // `FOCALPOSE_FORWARD_HASH=1`: a hash of the f32 outputs and taps at the
     // three sizes on 2 threads (a change that must keep the bits keeps it).
     if std::env::var_os("FOCALPOSE_FORWARD_HASH").is_some() {
+        fn hash<T: Real>(o: &focalpose::resnet::ForwardOutput<T>) -> u64 {
+            let mut hsh = 0xcbf2_9ce4_8422_2325u64;
+            for t in std::iter::once(&o.outputs).chain(o.taps.iter().map(|(_, t)| t)) {
+                for v in t.data() {
+                    let b = v.to_f64().to_bits();
+                    hsh = (hsh ^ b ^ (b >> 29)).wrapping_mul(0x100_0000_01b3);
+                }
+            }
+            hsh
+        }
         for (h, w) in [(240usize, 320usize), (200, 300), (640, 640)] {
             let x = generate_input(1, "bench", &[1, 6, h, w]);
             let o = pool(2).install(|| n32.forward(&x, true).unwrap());
-            let mut hsh = 0u64;
-            for t in std::iter::once(&o.outputs).chain(o.taps.iter().map(|(_, t)| t)) {
-                for v in t.data() {
-                    hsh = hsh.wrapping_mul(1_000_003).wrapping_add(v.to_bits() as u64);
-                }
-            }
-            eprintln!("hash {h}x{w}: {hsh:016x}");
+            eprintln!("hash {h}x{w}: {:016x}", hash(&o));
         }
+        let x = generate_input(1, "bench", &[1, 6, 240, 320]).cast();
+        let o = pool(2).install(|| n64.forward(&x, true).unwrap());
+        eprintln!("hash f64 240x320: {:016x}", hash(&o));
         return;
     }
     // `FOCALPOSE_PROFILE_ONLY=1`: only the per-layer tables (quick).

@@ -179,9 +179,10 @@ impl<T: Real> ConvBn<T> {
         let hw = ho * wo;
         pool::rows(self.cin, hw, |c, dst| {
             let src = &x[c * h * w..(c + 1) * h * w];
-            for oy in 0..ho {
-                for ox in 0..wo {
-                    dst[oy * wo + ox].write(src[oy * s * w + ox * s]);
+            for (oy, drow) in dst.chunks_mut(wo).enumerate() {
+                let srow = &src[oy * s * w..];
+                for (d, v) in drow.iter_mut().zip(srow.chunks(s)) {
+                    d.write(v[0]);
                 }
             }
         })
@@ -244,17 +245,21 @@ impl<T: Real> ConvBn<T> {
     ) -> Vec<T> {
         let hw = ho * wo;
         let kk = self.cin * self.k * self.k;
+        // Stride 2: every input row split once into its even and odd
+        // columns, so each im2col row is a contiguous copy, not a gather.
+        let planes = (self.stride == 2).then(|| Phases::new(x, self.cin, h, w));
+        let src = planes.as_ref().map_or(Src::Plain(x), Src::Phases);
         // Chunks of about IM2COL_LIMIT elements (cache-sized), but at
         // least IM2COL_MIN_COLS output columns so each GEMM stays large.
         let rows_per_chunk = (IM2COL_LIMIT / (kk * wo))
             .max(IM2COL_MIN_COLS.div_ceil(wo))
             .clamp(1, ho);
         let nchunks = ho.div_ceil(rows_per_chunk);
-        if nchunks >= MIN_TASKS {
+        let out = if nchunks >= MIN_TASKS {
             // Each task builds its own im2col chunk (in a reused per-thread
             // buffer, kept in cache) and runs a sequential GEMM into its
             // columns.
-            return self.forward_tiles(
+            self.forward_tiles(
                 hw,
                 nchunks,
                 residual,
@@ -267,7 +272,7 @@ impl<T: Real> ConvBn<T> {
                 |_, c0, n, out| {
                     let (r0, r1) = (c0 / wo, c0 / wo + n / wo);
                     with_scratch::<T, _>(kk * n, |cols| {
-                        self.im2col(x, h, w, wo, r0, r1, cols, false);
+                        self.im2col(src, h, w, wo, r0, r1, cols, false);
                         // SAFETY: (forward_tiles) `out` is this task's first
                         // output column; it writes only columns r0*wo..r1*wo.
                         unsafe {
@@ -286,31 +291,36 @@ impl<T: Real> ConvBn<T> {
                         }
                     });
                 },
-            );
+            )
+        } else {
+            self.forward_whole(hw, residual, relu, |out| {
+                // im2col writes every element of each chunk before the GEMM reads it.
+                let mut cols = pool::scratch(kk * rows_per_chunk * wo);
+                let mut r0 = 0;
+                while r0 < ho {
+                    let r1 = (r0 + rows_per_chunk).min(ho);
+                    let n = (r1 - r0) * wo;
+                    self.im2col(src, h, w, wo, r0, r1, &mut cols[..kk * n], true);
+                    gemm(
+                        self.cout,
+                        n,
+                        kk,
+                        &self.w,
+                        kk,
+                        &cols[..kk * n],
+                        n,
+                        &mut out[r0 * wo..],
+                        hw,
+                    );
+                    r0 = r1;
+                }
+                pool::give(cols);
+            })
+        };
+        if let Some(p) = planes {
+            pool::give(p.data);
         }
-        self.forward_whole(hw, residual, relu, |out| {
-            // im2col writes every element of each chunk before the GEMM reads it.
-            let mut cols = pool::scratch(kk * rows_per_chunk * wo);
-            let mut r0 = 0;
-            while r0 < ho {
-                let r1 = (r0 + rows_per_chunk).min(ho);
-                let n = (r1 - r0) * wo;
-                self.im2col(x, h, w, wo, r0, r1, &mut cols[..kk * n], true);
-                gemm(
-                    self.cout,
-                    n,
-                    kk,
-                    &self.w,
-                    kk,
-                    &cols[..kk * n],
-                    n,
-                    &mut out[r0 * wo..],
-                    hw,
-                );
-                r0 = r1;
-            }
-            pool::give(cols);
-        })
+        out
     }
 
     /// The task-parallel path: `ntasks` disjoint column tiles
@@ -407,7 +417,7 @@ impl<T: Real> ConvBn<T> {
     #[allow(clippy::too_many_arguments)]
     fn im2col(
         &self,
-        x: &[T],
+        x: Src<'_, T>,
         h: usize,
         w: usize,
         wo: usize,
@@ -433,7 +443,6 @@ impl<T: Real> ConvBn<T> {
             let ky = (r / k) % k;
             let kx = r % k;
             let (lo, hi) = col_range(kx);
-            let src = &x[ci * h * w..(ci + 1) * h * w];
             for oy in r0..r1 {
                 let row = &mut dst[(oy - r0) * wo..(oy - r0 + 1) * wo];
                 let iy = (oy * s + ky) as isize - p as isize;
@@ -441,26 +450,31 @@ impl<T: Real> ConvBn<T> {
                     row.fill(T::zero());
                     continue;
                 }
-                let srow = &src[iy as usize * w..(iy as usize + 1) * w];
+                let iy = iy as usize;
                 row[..lo].fill(T::zero());
                 row[hi..].fill(T::zero());
                 if hi > lo {
+                    // Input columns x0, x0 + s, ... for outputs lo..hi.
                     let x0 = lo * s + kx - p;
-                    if s == 1 {
-                        row[lo..hi].copy_from_slice(&srow[x0..x0 + (hi - lo)]);
-                    } else if s == 2 {
-                        // Pairs (even, odd) then the last even element: a
-                        // bounds-check-free gather the compiler vectorises.
-                        let cnt = hi - lo;
-                        let src = &srow[x0..x0 + 2 * (cnt - 1) + 1];
-                        let dst = &mut row[lo..hi];
-                        for (d, pair) in dst[..cnt - 1].iter_mut().zip(src.chunks_exact(2)) {
-                            *d = pair[0];
+                    let cnt = hi - lo;
+                    match x {
+                        Src::Plain(x) => {
+                            let srow = &x[(ci * h + iy) * w..(ci * h + iy + 1) * w];
+                            if s == 1 {
+                                row[lo..hi].copy_from_slice(&srow[x0..x0 + cnt]);
+                            } else {
+                                for (d, &v) in
+                                    row[lo..hi].iter_mut().zip(srow[x0..].iter().step_by(s))
+                                {
+                                    *d = v;
+                                }
+                            }
                         }
-                        dst[cnt - 1] = src[2 * (cnt - 1)];
-                    } else {
-                        for (d, &v) in row[lo..hi].iter_mut().zip(srow[x0..].iter().step_by(s)) {
-                            *d = v;
+                        // Stride 2: the same inputs, contiguous in the
+                        // columns of x0's parity.
+                        Src::Phases(ph) => {
+                            let prow = ph.row(ci, iy, x0 & 1);
+                            row[lo..hi].copy_from_slice(&prow[x0 / 2..x0 / 2 + cnt]);
                         }
                     }
                 }
@@ -471,6 +485,50 @@ impl<T: Real> ConvBn<T> {
         } else {
             cols.chunks_mut(n).enumerate().for_each(fill);
         }
+    }
+}
+
+/// The input of an im2col: the `c x h x w` sample itself, or (stride 2)
+/// its phase planes.
+#[derive(Clone, Copy)]
+enum Src<'a, T> {
+    Plain(&'a [T]),
+    Phases(&'a Phases<T>),
+}
+
+/// A `c x h x w` sample with every row split into its even and odd
+/// columns: the row of parity `px` of input row `iy` of channel `ci` holds
+/// `x[ci, iy, 2 j + px]` at `j`, in rows of `ceil(w / 2)` (the last element
+/// of an odd-column row of an odd `w` is padding, never read). Only values
+/// move: a stride-2 im2col row becomes a contiguous copy.
+struct Phases<T> {
+    data: Vec<T>,
+    h: usize,
+    wh: usize,
+}
+
+impl<T: Real> Phases<T> {
+    fn new(x: &[T], c: usize, h: usize, w: usize) -> Self {
+        let wh = w.div_ceil(2);
+        // Rows in the order (channel, input row, column parity).
+        let data = pool::rows(c * h * 2, wh, |r, dst| {
+            let (row, px) = (r / 2, r % 2);
+            let src = &x[row * w..(row + 1) * w];
+            let n = (w - px).div_ceil(2);
+            for (d, v) in dst[..n].iter_mut().zip(src[px..].chunks(2)) {
+                d.write(v[0]);
+            }
+            for d in &mut dst[n..] {
+                d.write(T::zero());
+            }
+        });
+        Phases { data, h, wh }
+    }
+
+    /// Columns of parity `px` of input row `iy` of channel `ci`.
+    fn row(&self, ci: usize, iy: usize, px: usize) -> &[T] {
+        let r = (ci * self.h + iy) * 2 + px;
+        &self.data[r * self.wh..(r + 1) * self.wh]
     }
 }
 

@@ -12,26 +12,52 @@ use crate::Real;
 
 /// Max-pool 3x3, stride 2, padding 1 over one sample (`c x h x w`):
 /// padded positions never win (only in-bounds inputs are compared).
+///
+/// Each output is the fold `m = if v > m { v } else { m }` over its window
+/// in row-major order, starting from the window's first element (so the
+/// first of equal values wins, and a NaN there stays). The loops run one
+/// (window row, window column) pair at a time over a whole output row, so
+/// they vectorise; every output sees the same values in the same order as
+/// a per-window scan.
 pub fn maxpool3s2<T: Real>(x: &[T], c: usize, h: usize, w: usize) -> (Vec<T>, usize, usize) {
     let ho = (h + 2 - 3) / 2 + 1;
     let wo = (w + 2 - 3) / 2 + 1;
+    // Outputs 1..wi have all three window columns 2 ox - 1 ..= 2 ox + 1
+    // inside the row; output 0 and those from wi on are clipped.
+    let wi = (w / 2).clamp(1, wo);
+    let sel = |v: T, m: T| if v > m { v } else { m };
     let out = super::pool::rows(c, ho * wo, |ci, dst| {
         let src = &x[ci * h * w..(ci + 1) * h * w];
+        let mut m = vec![T::zero(); wo];
         for oy in 0..ho {
             let y0 = (oy * 2).saturating_sub(1);
             let y1 = (oy * 2 + 2).min(h);
-            for ox in 0..wo {
-                let x0 = (ox * 2).saturating_sub(1);
-                let x1 = (ox * 2 + 2).min(w);
-                // Same scan order as before (row-major over the
-                // window, first element wins ties), as selects.
-                let mut m = src[y0 * w + x0];
-                for yy in y0..y1 {
-                    for &v in &src[yy * w + x0..yy * w + x1] {
-                        m = if v > m { v } else { m };
+            let first = &src[y0 * w..(y0 + 1) * w];
+            m[0] = first[0];
+            for (ox, mo) in m.iter_mut().enumerate().skip(1) {
+                *mo = first[ox * 2 - 1];
+            }
+            for yy in y0..y1 {
+                let r = &src[yy * w..(yy + 1) * w];
+                for &v in &r[..w.min(2)] {
+                    m[0] = sel(v, m[0]);
+                }
+                // Columns 2 ox - 1 + dx for ox in 1..wi: every other
+                // element from column 1 + dx (none when wi is 1).
+                for dx in 0..3 {
+                    let cols = r.get(1 + dx..).unwrap_or(&[]);
+                    for (mo, pair) in m[1..wi].iter_mut().zip(cols.chunks(2)) {
+                        *mo = sel(pair[0], *mo);
                     }
                 }
-                dst[oy * wo + ox].write(m);
+                for (ox, mo) in m.iter_mut().enumerate().skip(wi) {
+                    for &v in &r[ox * 2 - 1..(ox * 2 + 2).min(w)] {
+                        *mo = sel(v, *mo);
+                    }
+                }
+            }
+            for (d, &v) in dst[oy * wo..(oy + 1) * wo].iter_mut().zip(&m) {
+                d.write(v);
             }
         }
     });
@@ -132,6 +158,9 @@ mod tests {
             (4, 3, 3, 1, 1, 7, 9),
             (4, 3, 3, 2, 1, 8, 5),
             (2, 2, 1, 2, 0, 7, 6),
+            (2, 2, 1, 2, 0, 5, 7),
+            (3, 2, 3, 2, 1, 9, 11),
+            (2, 3, 7, 2, 3, 4, 3),
             (2, 3, 1, 1, 0, 4, 4),
             (1, 1, 5, 3, 2, 2, 11),
         ] {
@@ -173,6 +202,46 @@ mod tests {
                         );
                     }
                 }
+            }
+        }
+    }
+
+    #[test]
+    fn maxpool_equals_window_scan_bitwise() {
+        // The per-window row-major scan the vectorised loops must equal,
+        // bit for bit, including which of +0.0 / -0.0 wins a tie.
+        fn scan(x: &[f32], c: usize, h: usize, w: usize) -> Vec<f32> {
+            let (ho, wo) = ((h - 1) / 2 + 1, (w - 1) / 2 + 1);
+            let mut out = Vec::new();
+            for ci in 0..c {
+                let src = &x[ci * h * w..];
+                for oy in 0..ho {
+                    for ox in 0..wo {
+                        let (y0, y1) = ((oy * 2).saturating_sub(1), (oy * 2 + 2).min(h));
+                        let (x0, x1) = ((ox * 2).saturating_sub(1), (ox * 2 + 2).min(w));
+                        let mut m = src[y0 * w + x0];
+                        for yy in y0..y1 {
+                            for &v in &src[yy * w + x0..yy * w + x1] {
+                                m = if v > m { v } else { m };
+                            }
+                        }
+                        out.push(m);
+                    }
+                }
+            }
+            out
+        }
+        let vals = [0.0f32, -0.0, 1.0, -1.0, 0.5, -2.0];
+        for h in 1..10 {
+            for w in 1..12 {
+                let x: Vec<f32> = (0..3 * h * w)
+                    .map(|i| vals[(i * 7 + i / 5) % vals.len()])
+                    .collect();
+                let (y, ho, wo) = maxpool3s2(&x, 3, h, w);
+                let want = scan(&x, 3, h, w);
+                assert_eq!(y.len(), 3 * ho * wo);
+                let bits = |v: &[f32]| v.iter().map(|f| f.to_bits()).collect::<Vec<_>>();
+                assert_eq!(bits(&y), bits(&want), "h {h} w {w}");
             }
         }
     }
