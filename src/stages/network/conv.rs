@@ -22,7 +22,7 @@
 //! tests); every other loop is parallel over outputs with a sequential
 //! reduction, and nothing depends on the batch.
 
-use super::gemm::{gemm, gemm_raw, SharedOut};
+use super::gemm::{gemm_raw, par, SharedOut, KC};
 use super::pool;
 use super::winograd::{Conv3x3, Winograd};
 use crate::Real;
@@ -203,7 +203,7 @@ impl<T: Real> ConvBn<T> {
                     let c0 = t * TILE_COLS;
                     (c0, (hw - c0).min(TILE_COLS))
                 },
-                |_, c0, n, out| {
+                |_, c0, n, out, accum| {
                     // SAFETY: (forward_tiles) `out` is this tile's first output
                     // column; the tile writes only columns c0..c0+n of each row.
                     unsafe {
@@ -217,14 +217,30 @@ impl<T: Real> ConvBn<T> {
                             hw,
                             out,
                             hw,
+                            accum,
                             faer::Par::Seq,
                         )
                     }
                 },
             );
         }
-        self.forward_whole(hw, residual, relu, |out| {
-            gemm(self.cout, hw, kk, &self.w, kk, src, hw, out, hw);
+        self.forward_whole(hw, residual, relu, |out, accum| {
+            // SAFETY: `out` is the whole `cout x hw` output, this call's only.
+            unsafe {
+                gemm_raw(
+                    self.cout,
+                    hw,
+                    kk,
+                    &self.w,
+                    kk,
+                    src,
+                    hw,
+                    out.0,
+                    hw,
+                    accum,
+                    par(),
+                )
+            }
         })
     }
 
@@ -269,7 +285,7 @@ impl<T: Real> ConvBn<T> {
                     let r1 = (r0 + rows_per_chunk).min(ho);
                     (r0 * wo, (r1 - r0) * wo)
                 },
-                |_, c0, n, out| {
+                |_, c0, n, out, accum| {
                     let (r0, r1) = (c0 / wo, c0 / wo + n / wo);
                     with_scratch::<T, _>(kk * n, |cols| {
                         self.im2col(src, h, w, wo, r0, r1, cols, false);
@@ -286,6 +302,7 @@ impl<T: Real> ConvBn<T> {
                                 n,
                                 out,
                                 hw,
+                                accum,
                                 faer::Par::Seq,
                             )
                         }
@@ -293,7 +310,7 @@ impl<T: Real> ConvBn<T> {
                 },
             )
         } else {
-            self.forward_whole(hw, residual, relu, |out| {
+            self.forward_whole(hw, residual, relu, |out, accum| {
                 // im2col writes every element of each chunk before the GEMM reads it.
                 let mut cols = pool::scratch(kk * rows_per_chunk * wo);
                 let mut r0 = 0;
@@ -301,17 +318,23 @@ impl<T: Real> ConvBn<T> {
                     let r1 = (r0 + rows_per_chunk).min(ho);
                     let n = (r1 - r0) * wo;
                     self.im2col(src, h, w, wo, r0, r1, &mut cols[..kk * n], true);
-                    gemm(
-                        self.cout,
-                        n,
-                        kk,
-                        &self.w,
-                        kk,
-                        &cols[..kk * n],
-                        n,
-                        &mut out[r0 * wo..],
-                        hw,
-                    );
+                    // SAFETY: columns r0*wo.. of the whole output, this
+                    // call's only.
+                    unsafe {
+                        gemm_raw(
+                            self.cout,
+                            n,
+                            kk,
+                            &self.w,
+                            kk,
+                            &cols[..kk * n],
+                            n,
+                            out.at(r0 * wo),
+                            hw,
+                            accum,
+                            par(),
+                        )
+                    };
                     r0 = r1;
                 }
                 pool::give(cols);
@@ -323,11 +346,22 @@ impl<T: Real> ConvBn<T> {
         out
     }
 
+    /// Whether the bias is added after the GEMM (faer writes `C = A B`
+    /// into uninitialised storage, the finishing pass adds the bias) rather
+    /// than the GEMM accumulating onto a bias-filled output: the same bits
+    /// when the reduction is one faer block (`cin k^2 <= KC`, see
+    /// [`super::gemm`]), one pass over the output fewer.
+    fn bias_after(&self) -> bool {
+        self.cin * self.k * self.k <= KC
+    }
+
     /// The task-parallel path: `ntasks` disjoint column tiles
     /// (`tile(t) = (c0, n)`, shape-only boundaries covering `0..hw`), each
-    /// set to the bias, accumulated by `gemm(t, c0, n, out + c0)`, then
-    /// finished (residual, ReLU) while still in cache: the same per-element
-    /// operations in the same order as [`ConvBn::forward_whole`].
+    /// computed by `gemm(t, c0, n, out + c0, accum)` (onto the bias, or
+    /// into fresh storage with the bias added after: [`Self::bias_after`])
+    /// then finished (bias, residual, ReLU) while still in cache: the same
+    /// per-element operations in the same order as
+    /// [`ConvBn::forward_whole`].
     #[allow(clippy::too_many_arguments)]
     fn forward_tiles(
         &self,
@@ -336,21 +370,26 @@ impl<T: Real> ConvBn<T> {
         residual: Option<&[T]>,
         relu: bool,
         tile: impl Fn(usize) -> (usize, usize) + Sync,
-        gemm: impl Fn(usize, usize, usize, *mut T) + Sync,
+        gemm: impl Fn(usize, usize, usize, *mut T, faer::Accum) + Sync,
     ) -> Vec<T> {
-        // Uninitialised storage: every element is written (tile by tile by
-        // `tile_init`) before `set_len`.
+        // Uninitialised storage: every element is written (tile by tile,
+        // by `tile_init` or by a Replace GEMM) before `set_len`.
         let len = self.cout * hw;
         let mut out: Vec<T> = pool::take(len);
         let optr = SharedOut(out.as_mut_ptr());
+        let after = self.bias_after();
         (0..ntasks).into_par_iter().for_each(|t| {
             let (c0, n) = tile(t);
-            self.tile_init(optr, hw, c0, n);
-            gemm(t, c0, n, optr.at(c0));
-            self.tile_finish(optr, hw, c0, n, residual, relu);
+            if after {
+                gemm(t, c0, n, optr.at(c0), faer::Accum::Replace);
+            } else {
+                self.tile_init(optr, hw, c0, n);
+                gemm(t, c0, n, optr.at(c0), faer::Accum::Add);
+            }
+            self.tile_finish(optr, hw, c0, n, after, residual, relu);
         });
         // SAFETY: the tiles cover every column of every output row, so all
-        // `len` elements were written by `tile_init`.
+        // `len` elements were written.
         unsafe { out.set_len(len) };
         out
     }
@@ -368,47 +407,70 @@ impl<T: Real> ConvBn<T> {
         }
     }
 
-    /// Residual and ReLU on columns `c0..c0+n` of every (initialised)
-    /// output row; the tile is written by this task only.
+    /// Bias (when `bias`), residual and ReLU on columns `c0..c0+n` of every
+    /// (initialised) output row; the tile is written by this task only.
+    #[allow(clippy::too_many_arguments)]
     fn tile_finish(
         &self,
         optr: SharedOut<T>,
         hw: usize,
         c0: usize,
         n: usize,
+        bias: bool,
         residual: Option<&[T]>,
         relu: bool,
     ) {
-        if residual.is_none() && !relu {
+        if !bias && residual.is_none() && !relu {
             return;
         }
         for co in 0..self.cout {
             // SAFETY: see above.
             let row = unsafe { std::slice::from_raw_parts_mut(optr.at(co * hw + c0), n) };
-            finish_row(
+            finish_row_bias(
                 row,
+                bias.then(|| self.b[co]),
                 residual.map(|r| &r[co * hw + c0..co * hw + c0 + n]),
                 relu,
             );
         }
     }
 
-    /// The whole-output path: bias, `gemm(out)`, then residual and ReLU.
+    /// The whole-output path: `gemm(out, accum)` onto the bias (or into
+    /// fresh storage, [`Self::bias_after`]), then bias, residual and ReLU.
     fn forward_whole(
         &self,
         hw: usize,
         residual: Option<&[T]>,
         relu: bool,
-        gemm: impl FnOnce(&mut [T]),
+        gemm: impl FnOnce(SharedOut<T>, faer::Accum),
     ) -> Vec<T> {
-        let mut out = pool::rows(self.cout, hw, |co, row| {
-            for v in row {
-                v.write(self.b[co]);
-            }
-        });
-        gemm(&mut out);
-        if residual.is_some() || relu {
-            epilogue(&mut out, hw, residual, relu);
+        let len = self.cout * hw;
+        let after = self.bias_after();
+        let mut out = if after {
+            let mut out = pool::take::<T>(len);
+            gemm(SharedOut(out.as_mut_ptr()), faer::Accum::Replace);
+            // SAFETY: the Replace GEMM(s) wrote every element.
+            unsafe { out.set_len(len) };
+            out
+        } else {
+            let mut out = pool::rows(self.cout, hw, |co, row| {
+                for v in row {
+                    v.write(self.b[co]);
+                }
+            });
+            gemm(SharedOut(out.as_mut_ptr()), faer::Accum::Add);
+            out
+        };
+        if after || residual.is_some() || relu {
+            let b = &self.b;
+            out.par_chunks_mut(hw).enumerate().for_each(|(c, row)| {
+                finish_row_bias(
+                    row,
+                    after.then(|| b[c]),
+                    residual.map(|r| &r[c * hw..(c + 1) * hw]),
+                    relu,
+                );
+            });
         }
         out
     }
@@ -560,12 +622,37 @@ pub(super) fn finish_row<T: Real>(row: &mut [T], res: Option<&[T]>, relu: bool) 
     }
 }
 
-/// `out[c, :] = relu?(out[c, :] (+ residual[c, :]))`, parallel over
-/// channels.
-fn epilogue<T: Real>(out: &mut [T], hw: usize, residual: Option<&[T]>, relu: bool) {
-    out.par_chunks_mut(hw).enumerate().for_each(|(c, row)| {
-        finish_row(row, residual.map(|r| &r[c * hw..(c + 1) * hw]), relu);
-    });
+/// `row = relu?((row (+ bias)) (+ res))`, elementwise in index order: the
+/// bias added first, then [`finish_row`].
+fn finish_row_bias<T: Real>(row: &mut [T], bias: Option<T>, res: Option<&[T]>, relu: bool) {
+    let Some(b) = bias else {
+        return finish_row(row, res, relu);
+    };
+    let z = T::zero();
+    match (res, relu) {
+        (Some(r), true) => {
+            for (v, &rv) in row.iter_mut().zip(r) {
+                let s = (*v + b) + rv;
+                *v = if s < z { z } else { s };
+            }
+        }
+        (Some(r), false) => {
+            for (v, &rv) in row.iter_mut().zip(r) {
+                *v = (*v + b) + rv;
+            }
+        }
+        (None, true) => {
+            for v in row.iter_mut() {
+                let s = *v + b;
+                *v = if s < z { z } else { s };
+            }
+        }
+        (None, false) => {
+            for v in row.iter_mut() {
+                *v += b;
+            }
+        }
+    }
 }
 
 thread_local! {

@@ -9,6 +9,10 @@
 use crate::Real;
 use std::any::TypeId;
 
+/// faer's reduction block along `k` in its x86 kernels
+/// (`private-gemm-x86`: `kc = min(depth, 512)`); see [`gemm_impl`].
+pub(super) const KC: usize = 512;
+
 /// The faer parallelism for the current rayon pool.
 pub(super) fn par() -> faer::Par {
     let n = rayon::current_num_threads();
@@ -19,9 +23,18 @@ pub(super) fn par() -> faer::Par {
     }
 }
 
-/// `C += A B` on faer. SAFETY (caller): `c` points to an `m x n` row-major
-/// block with row stride `ldc`, valid for writes, not aliased by `a`/`b`
-/// and not written concurrently by anyone else.
+/// `C += A B` (`accum` Add) or `C = A B` (Replace: `c` is only written,
+/// never read, so it may be uninitialised) on faer. SAFETY (caller): `c`
+/// points to an `m x n` row-major block with row stride `ldc`, valid for
+/// writes, not aliased by `a`/`b` and not written concurrently by anyone
+/// else.
+///
+/// Bits: faer's x86 kernels reduce over `k` in blocks of [`KC`] (fixed,
+/// not machine-dependent), each block summed from zero in registers and
+/// then stored (Replace) or added to `c` (Add). So for `k <= KC`, Replace
+/// followed by `+ b` gives the same bits as Add onto `c = b`; for any `k`,
+/// Replace gives the same bits as Add onto zeros (a sum from +0 is never
+/// -0, and `0 + x = x`).
 #[allow(clippy::too_many_arguments)]
 unsafe fn gemm_impl<T: faer::traits::ComplexField + Copy>(
     m: usize,
@@ -33,6 +46,7 @@ unsafe fn gemm_impl<T: faer::traits::ComplexField + Copy>(
     ldb: usize,
     c: *mut T,
     ldc: usize,
+    accum: faer::Accum,
     par: faer::Par,
 ) {
     // Row-major C = A B is column-major C^T = B^T A^T (same memory).
@@ -46,7 +60,7 @@ unsafe fn gemm_impl<T: faer::traits::ComplexField + Copy>(
     } else {
         par
     };
-    faer::linalg::matmul::matmul(ct, faer::Accum::Add, bt, at, T::one_impl(), par);
+    faer::linalg::matmul::matmul(ct, accum, bt, at, T::one_impl(), par);
 }
 
 /// Raw-pointer GEMM dispatch for `f32`/`f64`. SAFETY: as [`gemm_impl`].
@@ -61,6 +75,7 @@ pub(super) unsafe fn gemm_raw<T: Real>(
     ldb: usize,
     c: *mut T,
     ldc: usize,
+    accum: faer::Accum,
     par: faer::Par,
 ) {
     if m == 0 || n == 0 {
@@ -72,14 +87,14 @@ pub(super) unsafe fn gemm_raw<T: Real>(
         unsafe {
             let a = std::slice::from_raw_parts(a.as_ptr() as *const f32, a.len());
             let b = std::slice::from_raw_parts(b.as_ptr() as *const f32, b.len());
-            gemm_impl::<f32>(m, n, k, a, lda, b, ldb, c as *mut f32, ldc, par);
+            gemm_impl::<f32>(m, n, k, a, lda, b, ldb, c as *mut f32, ldc, accum, par);
         }
     } else if TypeId::of::<T>() == TypeId::of::<f64>() {
         // SAFETY: T is f64 (same type, same layout).
         unsafe {
             let a = std::slice::from_raw_parts(a.as_ptr() as *const f64, a.len());
             let b = std::slice::from_raw_parts(b.as_ptr() as *const f64, b.len());
-            gemm_impl::<f64>(m, n, k, a, lda, b, ldb, c as *mut f64, ldc, par);
+            gemm_impl::<f64>(m, n, k, a, lda, b, ldb, c as *mut f64, ldc, accum, par);
         }
     } else {
         unreachable!("Real is implemented for f32 and f64 only");
@@ -121,5 +136,19 @@ pub fn gemm<T: Real>(
     }
     assert!(c.len() >= (m - 1) * ldc + n, "gemm output too small");
     // SAFETY: `c` is an exclusive borrow covering the m x n block.
-    unsafe { gemm_raw(m, n, k, a, lda, b, ldb, c.as_mut_ptr(), ldc, par()) }
+    unsafe {
+        gemm_raw(
+            m,
+            n,
+            k,
+            a,
+            lda,
+            b,
+            ldb,
+            c.as_mut_ptr(),
+            ldc,
+            faer::Accum::Add,
+            par(),
+        )
+    }
 }

@@ -373,8 +373,9 @@ impl<T: Real> Plan<'_, T> {
             );
         }
         // M_xi = U_xi V_xi, N^2 independent GEMMs.
+        // Uninitialised storage: the Replace GEMMs write every element
+        // (the same bits as accumulating onto zeros, see super::gemm).
         let mut mm = pool::take::<T>(N * N * cout * nb);
-        mm.resize(N * N * cout * nb, T::zero());
         {
             let mptr = SharedOut(mm.as_mut_ptr());
             let v = &v;
@@ -392,10 +393,13 @@ impl<T: Real> Plan<'_, T> {
                         nb,
                         mptr.at(xi * cout * nb),
                         nb,
+                        faer::Accum::Replace,
                         faer::Par::Seq,
                     )
                 }
             });
+            // SAFETY: the N^2 blocks of cout x nb cover `mm`.
+            unsafe { mm.set_len(N * N * cout * nb) };
         }
         pool::give(v);
         // Output transform, bias, residual, ReLU.
