@@ -29,6 +29,8 @@ pub fn maxpool3s2<T: Real>(x: &[T], c: usize, h: usize, w: usize) -> (Vec<T>, us
     let out = super::pool::rows(c, ho * wo, |ci, dst| {
         let src = &x[ci * h * w..(ci + 1) * h * w];
         let mut m = vec![T::zero(); wo];
+        // One input row split into its even and odd columns.
+        let (mut ev, mut od) = (vec![T::zero(); w.div_ceil(2)], vec![T::zero(); w / 2]);
         for oy in 0..ho {
             let y0 = (oy * 2).saturating_sub(1);
             let y1 = (oy * 2 + 2).min(h);
@@ -42,13 +44,23 @@ pub fn maxpool3s2<T: Real>(x: &[T], c: usize, h: usize, w: usize) -> (Vec<T>, us
                 for &v in &r[..w.min(2)] {
                     m[0] = sel(v, m[0]);
                 }
-                // Columns 2 ox - 1 + dx for ox in 1..wi: every other
-                // element from column 1 + dx (none when wi is 1).
-                for dx in 0..3 {
-                    let cols = r.get(1 + dx..).unwrap_or(&[]);
-                    for (mo, pair) in m[1..wi].iter_mut().zip(cols.chunks(2)) {
-                        *mo = sel(pair[0], *mo);
-                    }
+                for ((e, o), pair) in ev.iter_mut().zip(od.iter_mut()).zip(r.chunks_exact(2)) {
+                    (*e, *o) = (pair[0], pair[1]);
+                }
+                if w % 2 == 1 {
+                    ev[w / 2] = r[w - 1];
+                }
+                // Outputs 1..wi: columns 2 ox - 1, 2 ox, 2 ox + 1 in turn,
+                // each a contiguous pass (odd[ox - 1], even[ox], odd[ox]).
+                let mi = &mut m[1..wi];
+                for (mo, &v) in mi.iter_mut().zip(&od) {
+                    *mo = sel(v, *mo);
+                }
+                for (mo, &v) in mi.iter_mut().zip(&ev[1..]) {
+                    *mo = sel(v, *mo);
+                }
+                for (mo, &v) in mi.iter_mut().zip(od.get(1..).unwrap_or(&[])) {
+                    *mo = sel(v, *mo);
                 }
                 for (ox, mo) in m.iter_mut().enumerate().skip(wi) {
                     for &v in &r[ox * 2 - 1..(ox * 2 + 2).min(w)] {
