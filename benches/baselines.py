@@ -226,7 +226,7 @@ def main():
     ap.add_argument("--baseline-binary", default=None,
                     help="with --rounds: also time this (older) focalpose binary's f32 forward in each round")
     ap.add_argument("--conv3x3", action="append", default=[],
-                    help="with --rounds: also time `forward --conv3x3 ALGO` (winograd2, winograd4); repeatable")
+                    help="with --rounds: also time `forward --conv3x3 ALGO` (winograd2, winograd4, winograd); repeatable")
     ap.add_argument("--render", action="store_true",
                     help="time the renderer against PyBullet's TinyRenderer instead of the network")
     a = ap.parse_args()

@@ -7,7 +7,7 @@
 //! Run: `cargo bench --bench resnet -- --sample-size 10`; only the
 //! per-layer tables: `FOCALPOSE_PROFILE_ONLY=1 cargo bench --profile release
 //! --bench resnet` (`FOCALPOSE_PROFILE_SPLIT=1`: per stage). Also:
-//! `FOCALPOSE_CONV3X3=winograd2|winograd4` (the opt-in 3x3 algorithm),
+//! `FOCALPOSE_CONV3X3=winograd2|winograd4|winograd` (the opt-in 3x3 algorithm),
 //! `FOCALPOSE_GEMM_SHAPES=1` (faer alone on the network's GEMM shapes,
 //! more as `GEMM_EXTRA="m,n,k;m,n,k"`), `FOCALPOSE_FORWARD_HASH=1` (a hash of
 //! the outputs and taps: a change that must keep the bits keeps it).
@@ -132,9 +132,10 @@ fn bench(c: &mut Criterion) {
     let sd = generate_weights(&cfg, 1);
     let mut n32 = FocalPoseNet::<f32>::from_state_dict(&cfg, &sd).unwrap();
     let mut n64 = FocalPoseNet::<f64>::from_state_dict(&cfg, &sd).unwrap();
-    // `FOCALPOSE_CONV3X3=winograd2|winograd4`: the opt-in 3x3 algorithm.
+    // `FOCALPOSE_CONV3X3=winograd2|winograd4|winograd`: the opt-in 3x3 algorithm.
     if let Ok(a) = std::env::var("FOCALPOSE_CONV3X3") {
-        let algo = Conv3x3::parse(&a).expect("FOCALPOSE_CONV3X3: direct, winograd2 or winograd4");
+        let algo = Conv3x3::parse(&a)
+            .expect("FOCALPOSE_CONV3X3: direct, winograd2, winograd4 or winograd");
         n32.set_conv3x3(algo);
         n64.set_conv3x3(algo);
     }

@@ -73,8 +73,8 @@ pub struct EvalArgs {
     #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=64))]
     pub width_divisor: u32,
     /// How the networks compute their 3x3 / stride 1 convolutions
-    /// (`direct`: the reference; `winograd2` / `winograd4`: faster, rounds
-    /// differently; docs/performance.md).
+    /// (`direct`: the reference; `winograd2` / `winograd4` / `winograd`
+    /// (per layer): faster, rounds differently; docs/performance.md).
     #[arg(long, value_enum, default_value = "direct")]
     pub conv3x3: super::run::Conv3x3Arg,
     /// Predictor of a pipeline run (network: float32, like the released

@@ -52,6 +52,9 @@ pub enum Conv3x3Arg {
     Winograd2,
     /// Winograd F(4x4, 3x3): rounds differently.
     Winograd4,
+    /// Winograd per layer: F(4x4) on outputs of at least 16 x 16, else
+    /// F(2x2) (the fastest of the three on ResNet-50).
+    Winograd,
 }
 
 impl From<Conv3x3Arg> for Conv3x3 {
@@ -60,6 +63,7 @@ impl From<Conv3x3Arg> for Conv3x3 {
             Conv3x3Arg::Direct => Conv3x3::Direct,
             Conv3x3Arg::Winograd2 => Conv3x3::Winograd2,
             Conv3x3Arg::Winograd4 => Conv3x3::Winograd4,
+            Conv3x3Arg::Winograd => Conv3x3::Winograd,
         }
     }
 }
@@ -142,8 +146,8 @@ pub struct RunArgs {
     #[arg(long, conflicts_with_all = ["coarse", "refiner", "replay", "oracle_pose"])]
     pub trained: bool,
     /// How the networks compute their 3x3 / stride 1 convolutions
-    /// (`direct`: the reference; `winograd2` / `winograd4`: faster, rounds
-    /// differently; docs/performance.md).
+    /// (`direct`: the reference; `winograd2` / `winograd4` / `winograd`
+    /// (per layer): faster, rounds differently; docs/performance.md).
     #[arg(long, value_enum, default_value = "direct")]
     pub conv3x3: Conv3x3Arg,
     /// Network layout of the weights.

@@ -41,6 +41,7 @@ fn forward_cli_matches_golden() {
         (Some("--f64"), "f64", 1e-10, "direct"),
         (None, "f32", 1e-4, "winograd2"),
         (Some("--f64"), "f64", 1e-10, "winograd4"),
+        (None, "f32", 1e-4, "winograd"),
     ] {
         let out = dir.join(format!("out-{dn}-{algo}.safetensors"));
         let mut cmd = Command::new(crate::support::EXE);

@@ -99,7 +99,8 @@ fn tiled_paths_bitwise_240x320() {
 fn winograd_bitwise_across_threads_and_batch() {
     // 240x320 at width/4: layer1's 3x3 convolutions run as several tile
     // blocks, layer3/4's as one; tiny inputs: tiles cut by the border.
-    for algo in [Conv3x3::Winograd2, Conv3x3::Winograd4] {
+    // `Winograd` mixes both per layer (F(4x4) on layer1/2 at 240x320).
+    for algo in [Conv3x3::Winograd2, Conv3x3::Winograd4, Conv3x3::Winograd] {
         check_with::<f32>(&ResNetConfig::resnet50().scaled(4), &[2, 6, 240, 320], algo);
         check_with::<f64>(&ResNetConfig::resnet34().scaled(4), &[2, 6, 20, 33], algo);
     }

@@ -196,7 +196,7 @@ fn run_trained_on_a_heldout_image_is_the_eval_run() {
     // estimate by up to about 1 % (measured: e_t 0.0070 direct, 0.0070
     // winograd2, 0.0069 winograd4; e_f 0.0016, 0.0093, 0.0048); it still
     // lands on the object.
-    for algo in ["winograd2", "winograd4"] {
+    for algo in ["winograd2", "winograd4", "winograd"] {
         let (wt, wf) = run_trained_heldout_0(&["--conv3x3", algo]);
         eprintln!("{algo}: e_t {wt} (direct {e_t}), e_f {wf} (direct {e_f})");
         assert!(wt < 0.03 && wf < 0.03, "{algo}: e_t {wt}, e_f {wf}");

@@ -24,9 +24,10 @@
 
 use super::gemm::{gemm_raw, par, SharedOut, KC};
 use super::pool;
-use super::winograd::{Conv3x3, Winograd};
+use super::winograd::{Conv3x3, Winograd, WINOGRAD4_MIN_SIDE};
 use crate::Real;
 use rayon::prelude::*;
+use std::sync::OnceLock;
 
 /// Target number of elements of one im2col chunk (about 1 MiB in f32).
 pub const IM2COL_LIMIT: usize = 1 << 18;
@@ -65,9 +66,14 @@ pub struct ConvBn<T> {
     pub w: Vec<T>,
     /// Folded bias, `cout`.
     pub b: Vec<T>,
-    /// Transformed weights when this 3x3 / stride 1 / pad 1 convolution
-    /// runs as a Winograd convolution (opt-in, [`ConvBn::set_conv3x3`]).
-    pub winograd: Option<Winograd<T>>,
+    /// How this convolution runs if it is 3x3 / stride 1 / pad 1 (opt-in
+    /// Winograd, [`ConvBn::set_conv3x3`]).
+    conv3x3: Conv3x3,
+    /// Transformed weights of `F(2x2, 3x3)` and `F(4x4, 3x3)`: built by
+    /// `set_conv3x3` for the fixed modes, on first use (per output size)
+    /// for [`Conv3x3::Winograd`].
+    winograd2: OnceLock<Winograd<T>>,
+    winograd4: OnceLock<Winograd<T>>,
 }
 
 impl<T: Real> ConvBn<T> {
@@ -104,7 +110,9 @@ impl<T: Real> ConvBn<T> {
             pad,
             w,
             b,
-            winograd: None,
+            conv3x3: Conv3x3::Direct,
+            winograd2: OnceLock::new(),
+            winograd4: OnceLock::new(),
         }
     }
 
@@ -119,11 +127,35 @@ impl<T: Real> ConvBn<T> {
         if !self.is_3x3_s1() {
             return;
         }
-        self.winograd = match algo {
-            Conv3x3::Direct => None,
-            Conv3x3::Winograd2 => Some(Winograd::new(2, self.cin, self.cout, &self.w)),
-            Conv3x3::Winograd4 => Some(Winograd::new(4, self.cin, self.cout, &self.w)),
+        self.conv3x3 = algo;
+        self.winograd2 = OnceLock::new();
+        self.winograd4 = OnceLock::new();
+        match algo {
+            Conv3x3::Winograd2 => {
+                self.winograd(2);
+            }
+            Conv3x3::Winograd4 => {
+                self.winograd(4);
+            }
+            Conv3x3::Direct | Conv3x3::Winograd => {}
+        }
+    }
+
+    /// How this convolution computes a 3x3 / stride 1 / pad 1 layer
+    /// ([`Conv3x3::Direct`] for any other).
+    pub fn conv3x3(&self) -> Conv3x3 {
+        self.conv3x3
+    }
+
+    /// The `F(m x m, 3 x 3)` transformed weights (`m` is 2 or 4), built on
+    /// first use: a pure function of the folded weights.
+    fn winograd(&self, m: usize) -> &Winograd<T> {
+        let cell = if m == 2 {
+            &self.winograd2
+        } else {
+            &self.winograd4
         };
+        cell.get_or_init(|| Winograd::new(m, self.cin, self.cout, &self.w))
     }
 
     /// Output spatial size for an `h x w` input.
@@ -155,7 +187,15 @@ impl<T: Real> ConvBn<T> {
         relu: bool,
     ) -> (Vec<T>, usize, usize) {
         let (ho, wo) = self.out_size(h, w);
-        let out = if let Some(wg) = &self.winograd {
+        let m = match self.conv3x3 {
+            Conv3x3::Direct => 0,
+            Conv3x3::Winograd2 => 2,
+            Conv3x3::Winograd4 => 4,
+            Conv3x3::Winograd if ho.min(wo) >= WINOGRAD4_MIN_SIDE => 4,
+            Conv3x3::Winograd => 2,
+        };
+        let out = if m > 0 {
+            let wg = self.winograd(m);
             wg.forward(self.cin, self.cout, &self.b, x, h, w, residual, relu)
         } else if self.k == 1 && self.pad == 0 {
             if self.stride == 1 {

@@ -36,13 +36,25 @@ pub enum Conv3x3 {
     Winograd2,
     /// Winograd `F(4x4, 3x3)`.
     Winograd4,
+    /// Winograd chosen per layer from its output size (shape only):
+    /// `F(4x4, 3x3)` when the output has at least [`WINOGRAD4_MIN_SIDE`]
+    /// rows and columns, else `F(2x2, 3x3)` (few 4x4 tiles make small
+    /// GEMMs and, on a side that is not a multiple of 4, padded tiles).
+    Winograd,
 }
 
+/// Least output side for which [`Conv3x3::Winograd`] takes `F(4x4, 3x3)`.
+/// Measured per layer (docs/performance.md): on ResNet-50's 8 x 10 layer4
+/// output `F(4x4)` takes twice as long as `F(2x2)`, on 15 x 20 they are
+/// level, from 20 x 20 up `F(4x4)` is as fast or faster.
+pub const WINOGRAD4_MIN_SIDE: usize = 16;
+
 impl Conv3x3 {
-    /// Parse `direct`, `winograd2` or `winograd4`.
+    /// Parse `direct`, `winograd2`, `winograd4` or `winograd`.
     pub fn parse(s: &str) -> Option<Self> {
         match s {
             "direct" => Some(Conv3x3::Direct),
+            "winograd" => Some(Conv3x3::Winograd),
             "winograd2" => Some(Conv3x3::Winograd2),
             "winograd4" => Some(Conv3x3::Winograd4),
             _ => None,
@@ -500,10 +512,10 @@ mod tests {
             let res: Vec<f64> = (0..cout * h * w).map(|i| ((i % 5) as f64) - 2.0).collect();
             for (residual, relu) in [(None, false), (Some(res.as_slice()), true)] {
                 let (want, _, _) = direct.forward(&x, h, w, residual, relu);
-                for algo in [Conv3x3::Winograd2, Conv3x3::Winograd4] {
+                for algo in [Conv3x3::Winograd2, Conv3x3::Winograd4, Conv3x3::Winograd] {
                     let mut c = direct.clone();
                     c.set_conv3x3(algo);
-                    assert!(c.winograd.is_some());
+                    assert_eq!(c.conv3x3(), algo);
                     let (got, ho, wo) = c.forward(&x, h, w, residual, relu);
                     assert_eq!((ho, wo), (h, w));
                     assert_eq!(got.len(), want.len());
