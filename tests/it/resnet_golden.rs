@@ -208,9 +208,14 @@ fn winograd_against_torch_goldens() {
         // 1.3e-6 F(2x2), 9.5e-7 F(4x4); docs/performance.md.)
         let direct =
             check_case_with::<f32>(&g, tag, seed, shape, TOL_F32, Conv3x3::Direct, &["f64"])[1];
-        // `Winograd` picks per layer (at 240x320: F(4x4) on layer1/2,
-        // F(2x2) on layer3/4).
-        for algo in [Conv3x3::Winograd2, Conv3x3::Winograd4, Conv3x3::Winograd] {
+        // `Winograd` picks per layer: checked where it mixes both (at
+        // 240x320: F(4x4) on layer1/2, F(2x2) on layer3/4).
+        let algos: &[Conv3x3] = if tag == "r50_release" {
+            &[Conv3x3::Winograd2, Conv3x3::Winograd4, Conv3x3::Winograd]
+        } else {
+            &[Conv3x3::Winograd2, Conv3x3::Winograd4]
+        };
+        for &algo in algos {
             let w = check_case_with::<f32>(&g, tag, seed, shape, TOL_F32, algo, &["f64"]);
             let w64 = check_case_with::<f64>(&g, tag, seed, shape, TOL_F64, algo, &[])[0];
             eprintln!(
