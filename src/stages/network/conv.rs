@@ -231,7 +231,6 @@ impl<T: Real> ConvBn<T> {
     /// A 1x1 convolution as `W * src` (`src` is `cin x hw`): fixed column
     /// tiles of [`TILE_COLS`] pixels, or one GEMM with faer's parallelism.
     fn forward_1x1(&self, src: &[T], hw: usize, residual: Option<&[T]>, relu: bool) -> Vec<T> {
-        let kk = self.cin;
         let ntasks = hw.div_ceil(TILE_COLS);
         if ntasks >= MIN_TASKS {
             return self.forward_tiles(
@@ -246,41 +245,13 @@ impl<T: Real> ConvBn<T> {
                 |_, c0, n, out, accum| {
                     // SAFETY: (forward_tiles) `out` is this tile's first output
                     // column; the tile writes only columns c0..c0+n of each row.
-                    unsafe {
-                        gemm_raw(
-                            self.cout,
-                            n,
-                            kk,
-                            &self.w,
-                            kk,
-                            &src[c0..],
-                            hw,
-                            out,
-                            hw,
-                            accum,
-                            faer::Par::Seq,
-                        )
-                    }
+                    unsafe { self.gemm_w(n, &src[c0..], hw, out, hw, accum, faer::Par::Seq) }
                 },
             );
         }
         self.forward_whole(hw, residual, relu, |out, accum| {
             // SAFETY: `out` is the whole `cout x hw` output, this call's only.
-            unsafe {
-                gemm_raw(
-                    self.cout,
-                    hw,
-                    kk,
-                    &self.w,
-                    kk,
-                    src,
-                    hw,
-                    out.0,
-                    hw,
-                    accum,
-                    par(),
-                )
-            }
+            unsafe { self.gemm_w(hw, src, hw, out.0, hw, accum, par()) }
         })
     }
 
@@ -331,21 +302,7 @@ impl<T: Real> ConvBn<T> {
                         self.im2col(src, h, w, wo, r0, r1, cols, false);
                         // SAFETY: (forward_tiles) `out` is this task's first
                         // output column; it writes only columns r0*wo..r1*wo.
-                        unsafe {
-                            gemm_raw(
-                                self.cout,
-                                n,
-                                kk,
-                                &self.w,
-                                kk,
-                                cols,
-                                n,
-                                out,
-                                hw,
-                                accum,
-                                faer::Par::Seq,
-                            )
-                        }
+                        unsafe { self.gemm_w(n, cols, n, out, hw, accum, faer::Par::Seq) }
                     });
                 },
             )
@@ -361,19 +318,7 @@ impl<T: Real> ConvBn<T> {
                     // SAFETY: columns r0*wo.. of the whole output, this
                     // call's only.
                     unsafe {
-                        gemm_raw(
-                            self.cout,
-                            n,
-                            kk,
-                            &self.w,
-                            kk,
-                            &cols[..kk * n],
-                            n,
-                            out.at(r0 * wo),
-                            hw,
-                            accum,
-                            par(),
-                        )
+                        self.gemm_w(n, &cols[..kk * n], n, out.at(r0 * wo), hw, accum, par())
                     };
                     r0 = r1;
                 }
@@ -384,6 +329,26 @@ impl<T: Real> ConvBn<T> {
             pool::give(p.data);
         }
         out
+    }
+
+    /// `out (+)= W B` for `n` output columns (`accum`): `b` is the
+    /// `cin k^2 x n` input (row stride `ldb`), `out` the first of those
+    /// columns in the `cout x hw` output. SAFETY: as [`gemm_raw`]: the
+    /// columns are valid for writes and written by this call only.
+    #[allow(clippy::too_many_arguments)]
+    unsafe fn gemm_w(
+        &self,
+        n: usize,
+        b: &[T],
+        ldb: usize,
+        out: *mut T,
+        hw: usize,
+        accum: faer::Accum,
+        par: faer::Par,
+    ) {
+        let kk = self.cin * self.k * self.k;
+        // SAFETY: the caller's.
+        unsafe { gemm_raw(self.cout, n, kk, &self.w, kk, b, ldb, out, hw, accum, par) }
     }
 
     /// Whether the bias is added after the GEMM (faer writes `C = A B`
