@@ -14,8 +14,10 @@
 //! whole im2col chunks otherwise) whose boundaries depend only on the layer
 //! shape; each tile is one task (its own im2col chunk, kept in cache, then
 //! a sequential faer GEMM into its disjoint output columns; the tile is
-//! set to the bias before and gets residual + ReLU right after its GEMM,
-//! and the im2col chunk lives in a reused per-thread buffer). Smaller
+//! set to the bias before its GEMM, or, when the reduction is one faer
+//! block, gets it after with the same bits (`ConvBn::bias_after`),
+//! and gets residual + ReLU right after, while in cache;
+//! the im2col chunk lives in a reused per-thread buffer). Smaller
 //! convolutions run one faer GEMM with faer's parallelism, which splits
 //! over output blocks only. Either way each output's reduction order is
 //! fixed, so the bits do not depend on the thread count (checked by the
