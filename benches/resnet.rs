@@ -145,8 +145,9 @@ fn bench(c: &mut Criterion) {
         gemm_shapes();
         return;
     }
-    // `FOCALPOSE_FORWARD_HASH=1`: a hash of the f32 outputs and taps at the
-    // three sizes on 2 threads (a change that must keep the bits keeps it).
+    // `FOCALPOSE_FORWARD_HASH=1`: a hash of the outputs and taps, f32 at the
+    // three sizes and f64 at 240x320, on 2 threads (a change that must keep
+    // the bits keeps it).
     if std::env::var_os("FOCALPOSE_FORWARD_HASH").is_some() {
         fn hash<T: Real>(o: &focalpose::resnet::ForwardOutput<T>) -> u64 {
             let mut hsh = 0xcbf2_9ce4_8422_2325u64;

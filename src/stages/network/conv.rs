@@ -26,7 +26,7 @@
 
 use super::gemm::{gemm_raw, par, SharedOut, KC};
 use super::pool;
-use super::winograd::{Conv3x3, Winograd, WINOGRAD4_MIN_SIDE};
+use super::winograd::{Conv3x3, Winograd};
 use crate::Real;
 use rayon::prelude::*;
 use std::sync::OnceLock;
@@ -189,14 +189,7 @@ impl<T: Real> ConvBn<T> {
         relu: bool,
     ) -> (Vec<T>, usize, usize) {
         let (ho, wo) = self.out_size(h, w);
-        let m = match self.conv3x3 {
-            Conv3x3::Direct => 0,
-            Conv3x3::Winograd2 => 2,
-            Conv3x3::Winograd4 => 4,
-            Conv3x3::Winograd if ho.min(wo) >= WINOGRAD4_MIN_SIDE => 4,
-            Conv3x3::Winograd => 2,
-        };
-        let out = if m > 0 {
+        let out = if let Some(m) = self.conv3x3.tile(ho, wo) {
             let wg = self.winograd(m);
             wg.forward(self.cin, self.cout, &self.b, x, h, w, residual, relu)
         } else if self.k == 1 && self.pad == 0 {
@@ -603,60 +596,38 @@ impl<T: Real> Phases<T> {
 
 /// `row = relu?(row (+ res))`, elementwise in index order.
 pub(super) fn finish_row<T: Real>(row: &mut [T], res: Option<&[T]>, relu: bool) {
-    // NaN (and -0.0) pass through the ReLU (as in torch.relu); validated
-    // inputs never produce a NaN, and the outputs are checked finite. A
-    // select, not a branch, so the loops vectorise; residual and ReLU in one
-    // pass (the same two operations per element).
-    let z = T::zero();
-    match (res, relu) {
-        (Some(r), true) => {
-            for (v, &rv) in row.iter_mut().zip(r) {
-                let s = *v + rv;
-                *v = if s < z { z } else { s };
-            }
-        }
-        (Some(r), false) => {
-            for (v, &rv) in row.iter_mut().zip(r) {
-                *v += rv;
-            }
-        }
-        (None, true) => {
-            for v in row.iter_mut() {
-                *v = if *v < z { z } else { *v };
-            }
-        }
-        (None, false) => {}
+    if res.is_some() || relu {
+        finish_with(row, |v| v, res, relu);
     }
 }
 
 /// `row = relu?((row (+ bias)) (+ res))`, elementwise in index order: the
-/// bias added first, then [`finish_row`].
+/// bias added first, then as [`finish_row`].
 fn finish_row_bias<T: Real>(row: &mut [T], bias: Option<T>, res: Option<&[T]>, relu: bool) {
-    let Some(b) = bias else {
-        return finish_row(row, res, relu);
-    };
+    match bias {
+        Some(b) => finish_with(row, |v| v + b, res, relu),
+        None => finish_row(row, res, relu),
+    }
+}
+
+/// `row = relu?(first(row) (+ res))` per element, in index order.
+#[inline(always)]
+fn finish_with<T: Real>(row: &mut [T], first: impl Fn(T) -> T, res: Option<&[T]>, relu: bool) {
+    // NaN (and -0.0) pass through the ReLU (as in torch.relu); validated
+    // inputs never produce a NaN, and the outputs are checked finite. A
+    // select, not a branch, so the loops vectorise; bias, residual and ReLU
+    // in one pass (the same operations per element as separate passes).
     let z = T::zero();
-    match (res, relu) {
-        (Some(r), true) => {
+    let relu_of = |s: T| if relu && s < z { z } else { s };
+    match res {
+        Some(r) => {
             for (v, &rv) in row.iter_mut().zip(r) {
-                let s = (*v + b) + rv;
-                *v = if s < z { z } else { s };
+                *v = relu_of(first(*v) + rv);
             }
         }
-        (Some(r), false) => {
-            for (v, &rv) in row.iter_mut().zip(r) {
-                *v = (*v + b) + rv;
-            }
-        }
-        (None, true) => {
+        None => {
             for v in row.iter_mut() {
-                let s = *v + b;
-                *v = if s < z { z } else { s };
-            }
-        }
-        (None, false) => {
-            for v in row.iter_mut() {
-                *v += b;
+                *v = relu_of(first(*v));
             }
         }
     }

@@ -60,6 +60,18 @@ impl Conv3x3 {
             _ => None,
         }
     }
+
+    /// The output tile side `m` of the `F(m x m, 3 x 3)` that computes an
+    /// `ho x wo` output, or `None` for the direct convolution.
+    pub fn tile(self, ho: usize, wo: usize) -> Option<usize> {
+        match self {
+            Conv3x3::Direct => None,
+            Conv3x3::Winograd2 => Some(2),
+            Conv3x3::Winograd4 => Some(4),
+            Conv3x3::Winograd if ho.min(wo) >= WINOGRAD4_MIN_SIDE => Some(4),
+            Conv3x3::Winograd => Some(2),
+        }
+    }
 }
 
 /// Target number of elements of one block's transformed input (per
