@@ -59,6 +59,17 @@ pub struct SynthArgs {
     /// noise is multiplied by the (i mod count)-th.
     #[arg(long, value_delimiter = ',', default_values_t = crate::synth::training::DEFAULT_NOISE_SCALES, requires = "network_inputs")]
     pub noise_scales: Vec<f64>,
+    /// Refiner noise of --network-inputs along the focal/depth ambiguity:
+    /// after the SPEC 8 draws, f and the depth z both multiplied by
+    /// exp(scale * STD * n), n ~ N(0, 1) (the object's apparent size stays,
+    /// as after the coarse network). 0 (the default): no such draw.
+    #[arg(
+        long,
+        default_value_t = 0.0,
+        value_name = "STD",
+        requires = "network_inputs"
+    )]
+    pub focal_depth_noise: f64,
     /// Refiner samples of --network-inputs start at an iterate of the
     /// embedded trained networks' own loop (a uniformly drawn refiner
     /// iteration) instead of the noisy ground truth (`synth::training`).
@@ -163,7 +174,10 @@ pub fn run(a: SynthArgs) -> Result<i32> {
             &config,
             a.n as usize,
             a.seed,
-            &a.noise_scales,
+            &crate::synth::training::RefinerNoise {
+                scales: a.noise_scales.clone(),
+                focal_depth_std: a.focal_depth_noise,
+            },
             init,
             a.shard_size as usize,
             out.path(),

@@ -217,6 +217,34 @@ pub fn refiner_noise_scaled(
     ))
 }
 
+/// The refiner noise along the focal / depth ambiguity (issue 16; docs/spec.md
+/// 8): one normal `n` drawn after the SPEC 8 draws, and the focal length
+/// (`fx`, `fy`) and the depth `t_z` of `(tco, k)` both multiplied by
+/// `exp(std n)`. The projection of the object's origin is unchanged and
+/// its apparent size nearly so: mostly the perspective tells the state from
+/// the truth, as in the states the coarse network leaves (its focal and
+/// depth errors go together).
+pub fn focal_depth_noise(
+    rng: &mut Rng,
+    tco: &Pose<f64>,
+    k: &Intrinsics<f64>,
+    std: f64,
+) -> Result<(Pose<f64>, Intrinsics<f64>)> {
+    crate::base::error::ensure_finite("focal_depth_noise std", &[std])?;
+    let s = libm::exp(std * rng.normal());
+    let mut pose = *tco;
+    pose.t[2] *= s;
+    Ok((
+        pose,
+        Intrinsics {
+            fx: k.fx * s,
+            fy: k.fy * s,
+            cx: k.cx,
+            cy: k.cy,
+        },
+    ))
+}
+
 /// Coarse training input box (SPEC 8, release `perturb_detections`) for an
 /// image of `image_hw = (H, W)`; draw order dx1, dy1, dx2, dy2.
 pub fn perturb_box(rng: &mut Rng, b: &BBox<f64>, image_hw: (usize, usize)) -> Result<BBox<f64>> {

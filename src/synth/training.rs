@@ -15,7 +15,12 @@
 //!   noise, its standard deviations multiplied by `noise_scales[i mod
 //!   len]` (default `[1, 2]`: the refiner then also learns the coarse
 //!   network's larger errors; smaller scales teach it to stay put near the
-//!   truth); a draw whose crop fails (a focal at or below 0, the object
+//!   truth); with a focal/depth standard deviation `sigma > 0`
+//!   ([`RefinerNoise`]), the focal length and the depth of that draw are
+//!   then both multiplied by `exp(scale sigma n)` ([`focal_depth_noise`],
+//!   one more normal), so that the refiner also learns the focal/depth
+//!   errors the coarse network leaves, which keep the object's apparent
+//!   size; a draw whose crop fails (a focal at or below 0, the object
 //!   behind the camera) is redrawn from the same stream, up to 100 times.
 //!
 //!
@@ -56,9 +61,20 @@ use crate::io::safetensors::{serialize, Data, NamedTensor};
 use crate::pipeline::{MeshPoints, NetworkInput, Observation, Pipeline};
 use crate::stages::init::initial_theta;
 use crate::stages::render::Renderer;
-use crate::synth::samplers::{perturb_box, refiner_noise_scaled, Rng};
+use crate::synth::samplers::{focal_depth_noise, perturb_box, refiner_noise_scaled, Rng};
 use crate::synth::writer::{compose_scene, sample_scenes, Scene, SynthMesh};
 use crate::{BBox, Error, Intrinsics, Pose, Result, Tensor};
+
+/// The refiner samples' noise (module doc).
+#[derive(Debug, Clone, PartialEq)]
+pub struct RefinerNoise {
+    /// Scene `i`'s SPEC 8 standard deviations are multiplied by
+    /// `scales[i mod len]`.
+    pub scales: Vec<f64>,
+    /// Standard deviation of the log of the shared focal/depth factor
+    /// (also multiplied by the scene's scale); 0: no such draw.
+    pub focal_depth_std: f64,
+}
 
 /// Where the refiner samples start (module doc).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -106,7 +122,7 @@ fn scene_samples(
     trained: Option<&TrainedLoop>,
     renderer: &Renderer,
     seed: u64,
-    noise_scales: &[f64],
+    noise: &RefinerNoise,
     index: usize,
     scene: &Scene,
 ) -> Result<SceneSamples> {
@@ -159,10 +175,14 @@ fn scene_samples(
             }
         }
     }
-    let scale = noise_scales[index % noise_scales.len()];
+    let scale = noise.scales[index % noise.scales.len()];
     let mut last = None;
     for _ in 0..100 {
-        let (pose_n, k_n) = refiner_noise_scaled(&mut rng, &scene.pose, &scene.k, scale)?;
+        let (mut pose_n, mut k_n) = refiner_noise_scaled(&mut rng, &scene.pose, &scene.k, scale)?;
+        if noise.focal_depth_std > 0.0 {
+            (pose_n, k_n) =
+                focal_depth_noise(&mut rng, &pose_n, &k_n, scale * noise.focal_depth_std)?;
+        }
         if !(k_n.fx > 0.0 && pose_n.t[2] > 0.0) {
             continue;
         }
@@ -279,16 +299,16 @@ pub const DEFAULT_NOISE_SCALES: [f64; 2] = [1.0, 2.0];
 
 /// Write `n` scenes of `mesh` (seed `seed`) as training shards under `out`
 /// (module doc), with the loop configuration `config` (its `net_h`,
-/// `net_w` set the input size); scene `i`'s refiner noise is scaled by
-/// `noise_scales[i mod len]`; `refiner_init` says where refiner samples
-/// start. Returns the files written, in order.
+/// `net_w` set the input size); `noise` is the refiner samples' noise;
+/// `refiner_init` says where refiner samples start. Returns the files
+/// written, in order.
 #[allow(clippy::too_many_arguments)]
 pub fn write_training_inputs(
     mesh: &SynthMesh,
     config: &Config,
     n: usize,
     seed: u64,
-    noise_scales: &[f64],
+    noise: &RefinerNoise,
     refiner_init: RefinerInit,
     shard_size: usize,
     out: &Path,
@@ -297,10 +317,17 @@ pub fn write_training_inputs(
     if shard_size == 0 {
         return Err(Error::invalid("training shard size", "0 (must be >= 1)"));
     }
+    let noise_scales = &noise.scales;
     if noise_scales.is_empty() || noise_scales.iter().any(|s| !(s.is_finite() && *s > 0.0)) {
         return Err(Error::invalid(
             "refiner noise scales",
             format!("{noise_scales:?} (need at least one, each finite and > 0)"),
+        ));
+    }
+    if !(noise.focal_depth_std.is_finite() && noise.focal_depth_std >= 0.0) {
+        return Err(Error::invalid(
+            "focal/depth noise",
+            format!("{} (need a finite value >= 0)", noise.focal_depth_std),
         ));
     }
     let loaded = Mesh::load_obj(&mesh.obj, opts)?;
@@ -338,6 +365,9 @@ pub fn write_training_inputs(
         "mesh": mesh.name,
         "noise_scales": noise_scales,
     });
+    if noise.focal_depth_std > 0.0 {
+        info["focal_depth_std"] = serde_json::json!(noise.focal_depth_std);
+    }
     if refiner_init == RefinerInit::TrainedIterates {
         // The weights the iterates come from, by content.
         info["refiner_init"] = serde_json::json!({
@@ -351,17 +381,7 @@ pub fn write_training_inputs(
         crate::eval::outdir::check_interrupted("synth")?;
         let samples: Vec<SceneSamples> = chunk
             .par_iter()
-            .map(|(i, s)| {
-                scene_samples(
-                    &pipe,
-                    trained.as_ref(),
-                    &renderer,
-                    seed,
-                    noise_scales,
-                    *i,
-                    s,
-                )
-            })
+            .map(|(i, s)| scene_samples(&pipe, trained.as_ref(), &renderer, seed, noise, *i, s))
             .collect::<Result<_>>()?;
         for (stage, refiner) in [("coarse", false), ("refiner", true)] {
             let bytes = shard_bytes(

@@ -255,3 +255,85 @@ fn trained_iterate_samples_are_loop_states() {
         let _ = std::fs::remove_dir_all(d.with_extension("cache"));
     }
 }
+
+/// `--focal-depth-noise STD`: each refiner sample is the noise mode's draw
+/// with its focal length and depth multiplied by one shared factor
+/// `exp(scale STD n)` (the noise scales 1 and 2 alternate): rotation, x
+/// and y and the principal point are the noise mode's, `f / z` is the
+/// noise mode's to rounding, and `ln(factor) / (scale STD)` is a plausible
+/// standard normal; the coarse shards are the noise mode's; a negative value
+/// is refused.
+#[test]
+fn focal_depth_noise_scales_focal_and_depth_together() {
+    let (a, c) = (tmp("fz_a"), tmp("fz_noise"));
+    write_with(&a, "2", &["--focal-depth-noise", "0.3"]);
+    write(&c, "2");
+    let mut logs = Vec::new();
+    for shard in 0..2 {
+        let n = format!("coarse_{shard:04}.safetensors");
+        assert_eq!(
+            Dump::read(&a.join(&n)).unwrap().get("input").unwrap().data,
+            Dump::read(&c.join(&n)).unwrap().get("input").unwrap().data,
+            "{n}"
+        );
+        let n = format!("refiner_{shard:04}.safetensors");
+        let (da, dc) = (
+            Dump::read(&a.join(&n)).unwrap(),
+            Dump::read(&c.join(&n)).unwrap(),
+        );
+        let info = serde_json::Value::Object(da.meta.clone());
+        assert_eq!(info["focal_depth_std"].as_f64(), Some(0.3), "{info}");
+        let (ka, kc) = (f64s(&da, "K_in"), f64s(&dc, "K_in"));
+        let (ta, tc) = (f64s(&da, "TCO_in"), f64s(&dc, "TCO_in"));
+        for i in 0..ka.len() / 9 {
+            let (k, kn, t, tn) = (
+                &ka[9 * i..9 * i + 9],
+                &kc[9 * i..9 * i + 9],
+                &ta[16 * i..16 * i + 16],
+                &tc[16 * i..16 * i + 16],
+            );
+            for j in [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 12, 13, 14, 15] {
+                assert_eq!(t[j], tn[j], "refiner {shard}/{i}: TCO_in[{j}]");
+            }
+            assert_eq!((k[2], k[5]), (kn[2], kn[5]), "principal point");
+            let s = k[0] / kn[0];
+            assert!(
+                (k[4] / kn[4] - s).abs() < 1e-12 && (t[11] / tn[11] - s).abs() < 1e-12,
+                "refiner {shard}/{i}: f x {s}, fy x {}, z x {}",
+                k[4] / kn[4],
+                t[11] / tn[11]
+            );
+            let scene = 3 * shard + i;
+            logs.push(s.ln() / if scene % 2 == 0 { 0.3 } else { 0.6 });
+        }
+    }
+    assert_eq!(logs.len(), 5);
+    // Five standard normals: none is 0 and none is beyond 5.
+    assert!(
+        logs.iter().all(|n| n.abs() > 1e-6 && n.abs() < 5.0),
+        "{logs:?}"
+    );
+    let o = Command::new(EXE)
+        .args([
+            "synth",
+            "--network-inputs",
+            "--n",
+            "1",
+            "--focal-depth-noise=-0.1",
+            "--out",
+        ])
+        .arg(tmp("fz_bad"))
+        .current_dir(root())
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("focal/depth noise") && err.contains("-0.1"),
+        "{err}"
+    );
+    for d in [a, c] {
+        let _ = std::fs::remove_dir_all(&d);
+        let _ = std::fs::remove_dir_all(d.with_extension("cache"));
+    }
+}
