@@ -108,6 +108,7 @@ def weights_path(seed, wd, kind="tempered"):
 
 
 def rust_run(binp, c, f64):
+    os.makedirs(OUT, exist_ok=True)  # (a trained case makes no weights file first)
     out = os.path.join(OUT, f"rust_{c['name']}_{'f64' if f64 else 'f32'}.safetensors")
     cmd = [binp, "run", "--image", os.path.join(ROOT, c["image"]), "--mesh", os.path.join(ROOT, c["mesh"]),
            "--box", ",".join(repr(float(x)) for x in c["box"]),

@@ -43,6 +43,16 @@ impl SplitMix64 {
         SplitMix64 { state: seed }
     }
 
+    /// Stream `i` of `seed`: the generator seeded with output `i`
+    /// (0-based) of `SplitMix64::new(seed)`, i.e. with
+    /// `splitmix64(seed + i GOLDEN_GAMMA)`. Seeding streams `seed + i
+    /// GOLDEN_GAMMA` directly would put them on the generator's own state
+    /// lattice: stream `i` would be stream `i + 1` one draw later, and a
+    /// scene that redraws once would repeat scene `i + draws per attempt`.
+    pub fn stream(seed: u64, i: u64) -> Self {
+        SplitMix64::new(splitmix64(seed.wrapping_add(i.wrapping_mul(GOLDEN_GAMMA))))
+    }
+
     /// Next 64 random bits.
     pub fn next_u64(&mut self) -> u64 {
         self.state = self.state.wrapping_add(GOLDEN_GAMMA);
@@ -86,5 +96,42 @@ mod tests {
         let mut g = SplitMix64::new(0);
         assert_eq!(g.next_u64(), 0xe220_a839_7b1d_cdaf);
         assert_eq!(splitmix64(0), 0xe220_a839_7b1d_cdaf);
+    }
+
+    #[test]
+    fn streams_are_seeded_off_the_lattice() {
+        // Reference values from the algorithm written out in Python
+        // integers: stream(0, 0)'s first output, stream(1000, 3)'s first two.
+        assert_eq!(SplitMix64::stream(0, 0).next_u64(), 0xa706_dd2f_4d19_7e6f);
+        let mut g = SplitMix64::stream(1000, 3);
+        assert_eq!(
+            [g.next_u64(), g.next_u64()],
+            [0x39d2_3f7b_cc69_b4de, 0x400e_0fa8_6e2e_c3c0]
+        );
+        // No two of 300 streams share any of their first 64 outputs (with
+        // `SplitMix64::new(seed + i GOLDEN_GAMMA)` stream i + 1 would be
+        // stream i one draw later).
+        let mut seen = std::collections::HashSet::new();
+        for i in 0..300 {
+            let mut g = SplitMix64::stream(1000, i);
+            for _ in 0..64 {
+                assert!(
+                    seen.insert(g.next_u64()),
+                    "stream {i} repeats an earlier output"
+                );
+            }
+        }
+        let mut lattice = std::collections::HashSet::new();
+        let repeats = (0..300u64)
+            .flat_map(|i| {
+                let mut g = SplitMix64::new(1000u64.wrapping_add(i.wrapping_mul(GOLDEN_GAMMA)));
+                (0..64).map(move |_| g.next_u64())
+            })
+            .filter(|v| !lattice.insert(*v))
+            .count();
+        assert!(
+            repeats > 0,
+            "the lattice seeding the test guards against does overlap"
+        );
     }
 }

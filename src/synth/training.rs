@@ -35,8 +35,8 @@
 //! inference (a DAgger-style round); a loop that fails falls back to the
 //! noise draws.
 //!
-//! Noise stream of scene `i`: `Rng::new((seed + i 0x9E3779B97F4A7C15) ^
-//! 0xD1B54A32D192ED03)`, coarse draws first.
+//! Noise stream of scene `i`: `Rng::stream(seed ^ 0xD1B54A32D192ED03, i)`,
+//! coarse draws first.
 //!
 //! Files, `shard_size` scenes each: `coarse_NNNN.safetensors` and
 //! `refiner_NNNN.safetensors`, with `input` (u8, `B x 6 x H x W`, the
@@ -141,10 +141,7 @@ fn scene_samples(
         bbox: gt_box,
         k: scene.k,
     };
-    let mut rng = Rng::new(
-        seed.wrapping_add((index as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15))
-            ^ 0xD1B5_4A32_D192_ED03,
-    );
+    let mut rng = Rng::stream(seed ^ 0xD1B5_4A32_D192_ED03, index as u64);
     let cfg = &pipe.geometry.config;
     let bx = perturb_box(&mut rng, &gt_box, (h, w))?;
     let (pose0, k0) = initial_theta(cfg, &bx, &scene.k, (h, w), &pipe.init_points)?;

@@ -400,7 +400,7 @@ pub fn synth_kind(category: &str) -> SynthKind {
 
 /// Seeded SPEC 8 scenes (the samplers of [`crate::synth::samplers`]): scene
 /// `i` uses mesh `i mod meshes.len()` and its own generator
-/// `Rng::new(seed + i * 0x9E3779B97F4A7C15)`, redrawing (up to 1000 times)
+/// `Rng::stream(seed, i)`, redrawing (up to 1000 times)
 /// until every mesh vertex projects inside the image with positive depth
 /// (the release's "object fully inside the image"). With a shard `K/N`
 /// only the scenes `i mod N == K` are drawn: identical to the same scenes
@@ -429,8 +429,7 @@ pub fn sample_scenes(
         .map(|i| {
             let mi = i % meshes.len();
             let kind = synth_kind(&meshes[mi].category);
-            let mut rng =
-                Rng::new(seed.wrapping_add((i as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15)));
+            let mut rng = Rng::stream(seed, i as u64);
             for _ in 0..1000 {
                 let sc = sample_scene(&mut rng, kind);
                 let (h, w) = sc.image_hw;

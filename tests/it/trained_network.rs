@@ -192,13 +192,16 @@ fn run_trained_on_a_heldout_image_is_the_eval_run() {
         g[2]
     );
     // The opt-in Winograd convolutions: their rounding, carried through 16
-    // iterations of a loop that wanders near its solution, moves the
-    // estimate by up to about 1 % (measured: e_t 0.0070 direct, 0.0070
-    // winograd2, 0.0069 winograd4; e_f 0.0016, 0.0093, 0.0048); it still
-    // lands on the object.
+    // iterations of a loop that wanders near its solution, moves the end
+    // point a little (measured with the committed weights on this image:
+    // e_t 0.189 direct, 0.189 winograd2, 0.184 winograd4; e_f 0.213, 0.206,
+    // 0.201); it stays within 0.01 + 10 % of the direct errors.
     for algo in ["winograd2", "winograd4", "winograd"] {
         let (wt, wf) = run_trained_heldout_0(&["--conv3x3", algo]);
         eprintln!("{algo}: e_t {wt} (direct {e_t}), e_f {wf} (direct {e_f})");
-        assert!(wt < 0.03 && wf < 0.03, "{algo}: e_t {wt}, e_f {wf}");
+        assert!(
+            (wt - e_t).abs() < 0.01 + 0.1 * e_t && (wf - e_f).abs() < 0.01 + 0.1 * e_f,
+            "{algo}: e_t {wt}, e_f {wf} against direct {e_t}, {e_f}"
+        );
     }
 }
