@@ -52,6 +52,30 @@ fn f64s(d: &Dump, name: &str) -> Vec<f64> {
     d.get_f64(name).unwrap_or_else(|e| panic!("{name}: {e}"))
 }
 
+/// `synth --network-inputs ARGS --out (fresh)` exits 2 with every one of
+/// `needles` in its error.
+fn assert_refused(args: &[&str], needles: &[&str]) {
+    let o = Command::new(EXE)
+        .args(["synth", "--network-inputs"])
+        .args(args)
+        .arg("--out")
+        .arg(tmp("refused"))
+        .current_dir(root())
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2), "{args:?}");
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(needles.iter().all(|n| err.contains(n)), "{args:?}: {err}");
+}
+
+/// Remove the test's output folders and their caches.
+fn remove(dirs: &[PathBuf]) {
+    for d in dirs {
+        let _ = std::fs::remove_dir_all(d);
+        let _ = std::fs::remove_dir_all(d.with_extension("cache"));
+    }
+}
+
 #[test]
 fn shards_are_deterministic_and_match_the_renderer() {
     let (a, b) = (tmp("a"), tmp("b"));
@@ -163,10 +187,7 @@ fn shards_are_deterministic_and_match_the_renderer() {
         checked_render += 1;
     }
     assert_eq!(checked_render, 4);
-    for d in [a, b, ds] {
-        let _ = std::fs::remove_dir_all(&d);
-        let _ = std::fs::remove_dir_all(d.with_extension("cache"));
-    }
+    remove(&[a, b, ds]);
 }
 
 /// `--from-trained-iterates`: the refiner samples start where the embedded
@@ -231,29 +252,17 @@ fn trained_iterate_samples_are_loop_states() {
     }
     assert_eq!(states, 5);
     // Another network size than the trained one is refused.
-    let o = Command::new(EXE)
-        .args([
-            "synth",
-            "--network-inputs",
+    assert_refused(
+        &[
             "--from-trained-iterates",
             "--n",
             "1",
-        ])
-        .args(["--net-size", "240x320", "--out"])
-        .arg(tmp("it_size"))
-        .current_dir(root())
-        .output()
-        .unwrap();
-    assert_eq!(o.status.code(), Some(2));
-    let err = String::from_utf8_lossy(&o.stderr);
-    assert!(
-        err.contains("--from-trained-iterates") && err.contains("120x160"),
-        "{err}"
+            "--net-size",
+            "240x320",
+        ],
+        &["--from-trained-iterates", "120x160"],
     );
-    for d in [a, b, c] {
-        let _ = std::fs::remove_dir_all(&d);
-        let _ = std::fs::remove_dir_all(d.with_extension("cache"));
-    }
+    remove(&[a, b, c]);
 }
 
 /// `--focal-depth-noise STD`: each refiner sample is the noise mode's draw
@@ -313,27 +322,9 @@ fn focal_depth_noise_scales_focal_and_depth_together() {
         logs.iter().all(|n| n.abs() > 1e-6 && n.abs() < 5.0),
         "{logs:?}"
     );
-    let o = Command::new(EXE)
-        .args([
-            "synth",
-            "--network-inputs",
-            "--n",
-            "1",
-            "--focal-depth-noise=-0.1",
-            "--out",
-        ])
-        .arg(tmp("fz_bad"))
-        .current_dir(root())
-        .output()
-        .unwrap();
-    assert_eq!(o.status.code(), Some(2));
-    let err = String::from_utf8_lossy(&o.stderr);
-    assert!(
-        err.contains("focal/depth noise") && err.contains("-0.1"),
-        "{err}"
+    assert_refused(
+        &["--n", "1", "--focal-depth-noise=-0.1"],
+        &["focal/depth noise", "-0.1"],
     );
-    for d in [a, c] {
-        let _ = std::fs::remove_dir_all(&d);
-        let _ = std::fs::remove_dir_all(d.with_extension("cache"));
-    }
+    remove(&[a, c]);
 }
