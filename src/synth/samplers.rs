@@ -211,8 +211,7 @@ pub fn refiner_noise_scaled(
         Intrinsics {
             fx: k.fx + df,
             fy: k.fy + df,
-            cx: k.cx,
-            cy: k.cy,
+            ..*k
         },
     ))
 }
@@ -239,8 +238,7 @@ pub fn focal_depth_noise(
         Intrinsics {
             fx: k.fx * s,
             fy: k.fy * s,
-            cx: k.cx,
-            cy: k.cy,
+            ..*k
         },
     ))
 }
