@@ -49,6 +49,13 @@ from reference import (apply_imagespace_update, boxes_from_uv, deepim_boxes,  # 
 ALPHA, BETA = 0.01, 1.0
 
 
+def read_header(path):
+    """The JSON header of a safetensors file (shapes, dtypes, metadata)."""
+    with open(path, "rb") as fh:
+        n = int.from_bytes(fh.read(8), "little")
+        return json.loads(fh.read(n))
+
+
 class Shards:
     """Every shard of one stage under the data folders, in memory (u8)."""
 
@@ -56,19 +63,32 @@ class Shards:
         files = sorted(f for d in folders for f in glob.glob(os.path.join(d, f"{stage}_*.safetensors")))
         if not files:
             raise SystemExit(f"no {stage}_*.safetensors under {folders}")
-        parts = [load_file(f) for f in files]
-        with open(files[0], "rb") as fh:
-            n = int.from_bytes(fh.read(8), "little")
-            meta = json.loads(fh.read(n))["__metadata__"]
+        # The inputs go straight into one preallocated array, a shard at a
+        # time (concatenating every shard's copy at the end needed twice
+        # the memory: 120,000 coarse samples did not fit in 24 GiB).
+        heads = [read_header(f) for f in files]
+        meta = heads[0]["__metadata__"]
+        counts = [h["input"]["shape"][0] for h in heads]
+        assert all(h["input"]["dtype"] == "U8" for h in heads), "inputs are stored as u8"
+        self.input = np.empty([sum(counts)] + heads[0]["input"]["shape"][1:], dtype=np.uint8)
+        small = {k: [] for k in ("K_in", "K_crop_in", "K_gt", "TCO_in", "TCO_gt")}
+        at = 0
+        for f, c in zip(files, counts):
+            p = load_file(f)
+            self.input[at:at + c] = p["input"]
+            at += c
+            for k in small:
+                small[k].append(p[k])
+            if at == c:
+                points = p["points"]
         # One `focalpose` key (JSON object); shards written before that had
         # `config` as a key of its own.
         info = json.loads(meta["focalpose"]) if "focalpose" in meta else {"config": json.loads(meta["config"])}
         self.config = info["config"]
         self.files = files
-        self.input = np.concatenate([p["input"] for p in parts])
-        for k in ("K_in", "K_crop_in", "K_gt", "TCO_in", "TCO_gt"):
-            setattr(self, k, torch.from_numpy(np.concatenate([p[k] for p in parts])))
-        self.points = torch.from_numpy(parts[0]["points"]).unsqueeze(0)
+        for k, v in small.items():
+            setattr(self, k, torch.from_numpy(np.concatenate(v)))
+        self.points = torch.from_numpy(points).unsqueeze(0)
         self.n = len(self.input)
 
     def batch(self, idx):

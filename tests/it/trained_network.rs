@@ -194,10 +194,10 @@ fn run_trained_on_a_heldout_image_is_the_eval_run() {
     // The opt-in Winograd convolutions: their rounding, carried through 16
     // iterations of a loop that wanders near its solution, moves the end
     // point a little (measured with the committed weights on this image,
-    // one whose focal length and depth the networks get wrong: e_t 0.282
-    // direct, 0.281 winograd2, 0.281 winograd4, 0.281 winograd; e_f 0.290,
-    // 0.288, 0.282, 0.288); it stays within 0.01 + 10 % of the direct
-    // errors.
+    // whose focal length and depth the refiner walks down from the coarse
+    // network's +25 %: e_t 0.0739 direct, 0.0720 winograd2, 0.0705
+    // winograd4, 0.0699 winograd; e_f 0.0560, 0.0525, 0.0493, 0.0574); it
+    // stays within 0.01 + 10 % of the direct errors.
     for algo in ["winograd2", "winograd4", "winograd"] {
         let (wt, wf) = run_trained_heldout_0(&["--conv3x3", algo]);
         eprintln!("{algo}: e_t {wt} (direct {e_t}), e_f {wf} (direct {e_f})");
