@@ -47,6 +47,8 @@ from reference import (apply_imagespace_update, boxes_from_uv, deepim_boxes,  # 
                        get_K_crop_resize, project_points_robust, rotation_from_ortho6d)
 
 ALPHA, BETA = 0.01, 1.0
+# The per-sample geometry tensors of a shard (besides `input` and `points`).
+GEOMETRY = ("K_in", "K_crop_in", "K_gt", "TCO_in", "TCO_gt")
 
 
 def read_header(path):
@@ -71,7 +73,8 @@ class Shards:
         counts = [h["input"]["shape"][0] for h in heads]
         assert all(h["input"]["dtype"] == "U8" for h in heads), "inputs are stored as u8"
         self.input = np.empty([sum(counts)] + heads[0]["input"]["shape"][1:], dtype=np.uint8)
-        small = {k: [] for k in ("K_in", "K_crop_in", "K_gt", "TCO_in", "TCO_gt")}
+        small = {k: [] for k in GEOMETRY}
+        points = None
         at = 0
         for f, c in zip(files, counts):
             p = load_file(f)
@@ -79,8 +82,8 @@ class Shards:
             at += c
             for k in small:
                 small[k].append(p[k])
-            if at == c:
-                points = p["points"]
+            if points is None:
+                points = p["points"]  # the first shard's (every shard has the same)
         # One `focalpose` key (JSON object); shards written before that had
         # `config` as a key of its own.
         info = json.loads(meta["focalpose"]) if "focalpose" in meta else {"config": json.loads(meta["config"])}
@@ -93,7 +96,7 @@ class Shards:
 
     def batch(self, idx):
         x = torch.from_numpy(self.input[idx].astype(np.float32) / 255.0)
-        return x, {k: getattr(self, k)[idx] for k in ("K_in", "K_crop_in", "K_gt", "TCO_in", "TCO_gt")}
+        return x, {k: getattr(self, k)[idx] for k in GEOMETRY}
 
 
 def crop_K(K, TCO, points, cfg):
