@@ -167,7 +167,13 @@ pub struct OutDir {
     flag: String,
     dest: PathBuf,
     force: bool,
-    tmp: tempfile::TempDir,
+    /// `None` once committed.
+    tmp: Option<tempfile::TempDir>,
+    /// The highest folder above the destination that [`OutDir::prepare`]
+    /// created (its parents were missing): a run that ends without a
+    /// commit removes it again, so a refused or failed run leaves no empty
+    /// folders behind either.
+    created: Option<PathBuf>,
 }
 
 impl OutDir {
@@ -201,24 +207,44 @@ impl OutDir {
             Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
             _ => PathBuf::from("."),
         };
-        std::fs::create_dir_all(&parent).map_err(|e| Error::io(&parent, e))?;
+        let created = parent
+            .ancestors()
+            .take_while(|a| !a.as_os_str().is_empty() && std::fs::symlink_metadata(a).is_err())
+            .last()
+            .map(Path::to_path_buf);
+        let made = std::fs::create_dir_all(&parent).map_err(|e| Error::io(&parent, e));
         let name = dest.file_name().unwrap_or_default().to_string_lossy();
-        let tmp = tempfile::Builder::new()
-            .prefix(&format!(".{name}.focalpose-"))
-            .tempdir_in(&parent)
-            .map_err(|e| Error::io(&parent, e))?;
-        Ok(OutDir {
-            flag: flag.to_string(),
-            dest: dest.to_path_buf(),
-            force,
-            tmp,
-        })
+        let tmp = made.and_then(|()| {
+            tempfile::Builder::new()
+                .prefix(&format!(".{name}.focalpose-"))
+                .tempdir_in(&parent)
+                .map_err(|e| Error::io(&parent, e))
+        });
+        match tmp {
+            Ok(tmp) => Ok(OutDir {
+                flag: flag.to_string(),
+                dest: dest.to_path_buf(),
+                force,
+                tmp: Some(tmp),
+                created,
+            }),
+            Err(e) => {
+                remove_created(&parent, created.as_deref());
+                Err(e)
+            }
+        }
     }
 
     /// The folder to write into (renamed to the destination by
     /// [`OutDir::commit`]).
     pub fn path(&self) -> &Path {
-        self.tmp.path()
+        self.tmp().path()
+    }
+
+    fn tmp(&self) -> &tempfile::TempDir {
+        self.tmp
+            .as_ref()
+            .expect("an output folder not yet committed")
     }
 
     /// The final destination.
@@ -228,21 +254,16 @@ impl OutDir {
 
     /// Record the manifest and rename the folder into place (replacing a
     /// replaceable destination, checked again now).
-    pub fn commit(self) -> Result<()> {
+    pub fn commit(mut self) -> Result<()> {
         check_interrupted("output")?;
-        let files = list_files(self.tmp.path())?;
+        let files = list_files(self.path())?;
         let manifest = json!({"tool": "focalpose", "files": files});
         crate::io::fs::write_atomic(
-            &self.tmp.path().join(MANIFEST),
+            &self.path().join(MANIFEST),
             format!("{manifest:#}\n").as_bytes(),
         )?;
         let exists = check_replaceable(&self.flag, &self.dest, self.force)?;
-        let parent = self
-            .tmp
-            .path()
-            .parent()
-            .unwrap_or(Path::new("."))
-            .to_path_buf();
+        let parent = self.path().parent().unwrap_or(Path::new(".")).to_path_buf();
         let old = if exists {
             let aside = tempfile::Builder::new()
                 .prefix(".focalpose-old-")
@@ -254,7 +275,11 @@ impl OutDir {
         } else {
             None
         };
-        let tmp = self.tmp.keep();
+        let tmp = self
+            .tmp
+            .take()
+            .expect("an output folder not yet committed")
+            .keep();
         if let Err(e) = std::fs::rename(&tmp, &self.dest) {
             // Put the old folder back; the new one stays removable.
             if let Some(o) = &old {
@@ -267,5 +292,79 @@ impl OutDir {
             std::fs::remove_dir_all(&o).map_err(|e| Error::io(&o, e))?;
         }
         Ok(())
+    }
+}
+
+impl Drop for OutDir {
+    /// Without a commit: the temporary folder is removed, and then the
+    /// folders [`OutDir::prepare`] created above it, as far as they are
+    /// empty.
+    fn drop(&mut self) {
+        if let Some(tmp) = self.tmp.take() {
+            let parent = tmp.path().parent().map(Path::to_path_buf);
+            drop(tmp);
+            if let Some(p) = parent {
+                remove_created(&p, self.created.as_deref());
+            }
+        }
+    }
+}
+
+/// Remove `dir` and its parents up to and including `top` (the highest
+/// folder a run created), stopping at the first that is not empty.
+fn remove_created(dir: &Path, top: Option<&Path>) {
+    let Some(top) = top else { return };
+    if !dir.starts_with(top) {
+        return;
+    }
+    for d in dir.ancestors() {
+        if std::fs::remove_dir(d).is_err() || d == top {
+            break;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn an_uncommitted_output_removes_the_folders_it_created() {
+        let root = tempfile::tempdir().unwrap();
+        let dest = root.path().join("a/b/out");
+        let out = OutDir::prepare("--out", &dest, false, &[]).unwrap();
+        std::fs::write(out.path().join("x"), b"1").unwrap();
+        assert!(root.path().join("a/b").is_dir());
+        drop(out);
+        let left: Vec<_> = std::fs::read_dir(root.path()).unwrap().collect();
+        assert!(left.is_empty(), "{left:?}");
+        // A folder that was there before stays, and so does anything that
+        // another writer put into a created folder meanwhile.
+        std::fs::create_dir(root.path().join("a")).unwrap();
+        let out = OutDir::prepare("--out", &dest, false, &[]).unwrap();
+        std::fs::write(root.path().join("a/b/other"), b"2").unwrap();
+        drop(out);
+        assert!(root.path().join("a/b/other").is_file());
+        std::fs::remove_file(root.path().join("a/b/other")).unwrap();
+        std::fs::remove_dir(root.path().join("a/b")).unwrap();
+        let out = OutDir::prepare("--out", &dest, false, &[]).unwrap();
+        drop(out);
+        assert!(root.path().join("a").is_dir());
+        assert!(!root.path().join("a/b").exists());
+    }
+
+    #[test]
+    fn a_committed_output_keeps_its_folders() {
+        let root = tempfile::tempdir().unwrap();
+        let dest = root.path().join("a/b/out");
+        let out = OutDir::prepare("--out", &dest, false, &[]).unwrap();
+        std::fs::write(out.path().join("x"), b"1").unwrap();
+        out.commit().unwrap();
+        assert_eq!(std::fs::read(dest.join("x")).unwrap(), b"1");
+        let names: Vec<_> = std::fs::read_dir(root.path().join("a/b"))
+            .unwrap()
+            .map(|e| e.unwrap().file_name())
+            .collect();
+        assert_eq!(names, vec![std::ffi::OsString::from("out")]);
     }
 }

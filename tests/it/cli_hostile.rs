@@ -4,22 +4,20 @@
 //! input, never 101 (a panic), and leaves no output file (nor a temporary
 //! file beside it).
 
-use crate::support::root;
+use crate::support::{root, Scratch};
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
 /// A fresh scratch folder holding every hostile fixture.
 struct Fx {
-    dir: PathBuf,
+    dir: Scratch,
 }
 
 impl Fx {
     fn new(name: &str) -> Fx {
-        let dir =
-            std::env::temp_dir().join(format!("focalpose_hostile_{name}_{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
-        std::fs::create_dir_all(&dir).unwrap();
-        let fx = Fx { dir };
+        let fx = Fx {
+            dir: Scratch::new(&format!("hostile-{name}")),
+        };
         let g = root().join("golden");
         let png = std::fs::read(g.join("preprocess/in_b160x120.png")).unwrap();
         let obj = std::fs::read(g.join("meshes/snowman/snowman.obj")).unwrap();

@@ -1,6 +1,7 @@
 //! The `run`, `demo` and `compare` subcommands as a user calls them: exit
 //! status 0 / 1 / 2, messages naming the bad input, no partial outputs.
 
+use crate::support::Scratch;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
@@ -10,11 +11,8 @@ fn bin() -> Command {
     Command::new(crate::support::EXE)
 }
 
-fn tmpdir(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("focalpose-cli-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
+fn tmpdir(name: &str) -> Scratch {
+    Scratch::new(&format!("cli-{name}"))
 }
 
 fn observation(dir: &Path) -> PathBuf {

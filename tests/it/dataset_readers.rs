@@ -1,7 +1,7 @@
 //! Dataset readers (SPEC 6) against fixtures and expected values from
 //! `golden/datasets/generate.py` (numpy, release logic), plus bad input.
 
-use crate::support::root;
+use crate::support::{root, Scratch, ScratchFile};
 use std::path::{Path, PathBuf};
 
 use focalpose::eval::datasets::{cars, pix3d, Dataset, Sample};
@@ -199,10 +199,8 @@ fn shard_round_robin() {
 
 // ---------- bad input ----------
 
-fn tmpdir(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("focalpose_dataset_{}_{name}", std::process::id()));
-    std::fs::create_dir_all(&d).unwrap();
-    d
+fn tmpdir(name: &str) -> Scratch {
+    Scratch::new(&format!("dataset-{name}"))
 }
 
 /// Write the mini Pix3D JSON with entry `i` edited by `edit`.
@@ -210,10 +208,10 @@ fn pix3d_edited(
     name: &str,
     i: usize,
     edit: impl FnOnce(&mut serde_json::Map<String, Value>),
-) -> PathBuf {
+) -> ScratchFile {
     let mut v = read_json(&mini().join("pix3d.json"));
     edit(v[i].as_object_mut().unwrap());
-    let p = tmpdir(name).join("pix3d.json");
+    let p = tmpdir(name).file("pix3d.json");
     std::fs::write(&p, serde_json::to_string(&v).unwrap()).unwrap();
     p
 }
@@ -224,7 +222,7 @@ fn pix3d_err(p: &Path) -> Error {
 
 #[test]
 fn pix3d_malformed_json() {
-    let p = tmpdir("malformed").join("pix3d.json");
+    let p = tmpdir("malformed").file("pix3d.json");
     std::fs::write(&p, "[{\"img\": \"x\",").unwrap();
     let e = pix3d_err(&p);
     assert!(matches!(e, Error::Format { .. }), "{e}");
@@ -269,7 +267,7 @@ fn pix3d_bad_values() {
     assert!(matches!(e, Error::NonFinite { .. }), "{e}");
     assert!(e.to_string().contains("focal_length"), "{e}");
     // Huge exponent overflows to inf in the parser: rejected as malformed.
-    let p = tmpdir("inf").join("pix3d.json");
+    let p = tmpdir("inf").file("pix3d.json");
     let t = std::fs::read_to_string(mini().join("pix3d.json")).unwrap();
     let t = t.replacen("\"focal_length\": ", "\"focal_length\": 1e999", 1);
     let t = t.replacen("1e999", "1e999, \"x\": ", 1);
@@ -312,7 +310,7 @@ fn pix3d_unknown_class_and_empty() {
     assert!(matches!(e, Error::Invalid { .. }), "{e}");
     assert!(e.to_string().contains("lamp"), "{e}");
     // The only visible sofa is not in this test list: nothing left.
-    let tl = tmpdir("empty").join("list.txt");
+    let tl = tmpdir("empty").file("list.txt");
     std::fs::write(&tl, "/bed/0001.png\n").unwrap();
     let e = pix3d::load(
         &root,
@@ -329,13 +327,13 @@ fn cars_edited(
     name: &str,
     line: usize,
     edit: impl FnOnce(&mut serde_json::Map<String, Value>),
-) -> PathBuf {
+) -> ScratchFile {
     let t = std::fs::read_to_string(gdir().join("cars_mini.jsonl")).unwrap();
     let mut lines: Vec<String> = t.lines().map(String::from).collect();
     let mut v: Value = serde_json::from_str(&lines[line]).unwrap();
     edit(v.as_object_mut().unwrap());
     lines[line] = serde_json::to_string(&v).unwrap();
-    let p = tmpdir(name).join("cars.jsonl");
+    let p = tmpdir(name).file("cars.jsonl");
     std::fs::write(&p, lines.join("\n")).unwrap();
     p
 }
@@ -347,7 +345,7 @@ fn cars_err(p: &Path) -> Error {
 #[test]
 fn cars_bad_input() {
     // Malformed line.
-    let p = tmpdir("cars_bad").join("cars.jsonl");
+    let p = tmpdir("cars_bad").file("cars.jsonl");
     let t = std::fs::read_to_string(gdir().join("cars_mini.jsonl")).unwrap();
     std::fs::write(&p, format!("{t}{{\"img\": \n")).unwrap();
     let e = cars_err(&p);
@@ -385,7 +383,7 @@ fn cars_bad_input() {
     });
     assert!(cars_err(&p).to_string().contains("width"));
     // Empty file.
-    let p = tmpdir("cars_empty").join("cars.jsonl");
+    let p = tmpdir("cars_empty").file("cars.jsonl");
     std::fs::write(&p, "\n\n").unwrap();
     let e = cars_err(&p);
     assert!(matches!(e, Error::Invalid { .. }), "{e}");

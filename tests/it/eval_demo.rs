@@ -3,7 +3,7 @@
 //! non-trivial table; thread independence; shard merge of pipeline runs;
 //! the CLI's exit status and outputs.
 
-use crate::support::root;
+use crate::support::{root, Scratch, ScratchFile};
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
@@ -11,10 +11,9 @@ use focalpose::config::{Config, DatasetKind as DsKind};
 use focalpose::eval::datasets::pix3d;
 use focalpose::eval::*;
 
-fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("focalpose_{name}_{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    d
+/// A path that does not exist yet, in a fresh scratch folder.
+fn tmp(name: &str) -> ScratchFile {
+    Scratch::new(&format!("eval-demo-{name}")).file("out")
 }
 
 fn config() -> Config {

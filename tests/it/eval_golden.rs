@@ -134,8 +134,7 @@ fn table_matches_golden() {
 
 #[test]
 fn shard_merge_gives_the_single_run_table() {
-    let dir = std::env::temp_dir().join(format!("focalpose_eval_merge_{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
+    let dir = crate::support::Scratch::new("eval-merge");
     let ds = dataset();
     let full = score(None);
     let n = 3;
@@ -314,8 +313,7 @@ fn cars_dataset_with_a_mesh_directory() {
     // <model_id>.obj. Predictions equal to the ground truth score zero.
     let ann = crate::support::root().join("golden/datasets/cars_mini.jsonl");
     let ds = focalpose::eval::datasets::cars::load(Path::new("."), &ann, "stanfordcars3d").unwrap();
-    let dir = std::env::temp_dir().join(format!("focalpose_cars_meshes_{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = crate::support::Scratch::new("cars-meshes");
     let obj = root().join("model/bed/TOY_BED_0/model.obj");
     for s in &ds.samples {
         std::fs::copy(&obj, dir.join(format!("{}.obj", s.mesh_id))).unwrap();
@@ -333,7 +331,7 @@ fn cars_dataset_with_a_mesh_directory() {
     let meshes = MeshDb::for_samples(
         &ds.root,
         &ds.samples,
-        &MeshLocator::Dir(dir.clone()),
+        &MeshLocator::Dir(dir.to_path_buf()),
         &focalpose::mesh::LoadOptions::default(),
     )
     .unwrap();

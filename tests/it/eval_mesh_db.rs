@@ -21,13 +21,10 @@ use focalpose::eval::metrics::{image_errors, EvalCase};
 use focalpose::{Intrinsics, Pose};
 use serde_json::Value;
 
-use crate::support::{root, EXE};
+use crate::support::{root, Scratch, EXE};
 
-fn tmpdir(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("focalpose-meshdb-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
+fn tmpdir(name: &str) -> Scratch {
+    Scratch::new(&format!("meshdb-{name}"))
 }
 
 fn case() -> Value {

@@ -12,7 +12,7 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
-use crate::support::{root, EXE};
+use crate::support::{root, Scratch, EXE};
 use focalpose::resnet::generate_input;
 use focalpose::resnet::weights::{write_safetensors, AnyTensor};
 use focalpose::synth::demo::{demo_case, demo_mesh_path};
@@ -35,11 +35,8 @@ fn qemu() -> PathBuf {
     }
 }
 
-fn tmpdir(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("focalpose-isa-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
+fn tmpdir(name: &str) -> Scratch {
+    Scratch::new(&format!("isa-{name}"))
 }
 
 /// Run `focalpose args` natively (`emulated == false`) or under qemu.

@@ -8,13 +8,10 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use crate::support::{root, EXE};
+use crate::support::{root, Scratch, EXE};
 
-fn tmpdir(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("focalpose-mat-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
+fn tmpdir(name: &str) -> Scratch {
+    Scratch::new(&format!("mat-{name}"))
 }
 
 fn cli(args: &[String]) -> (i32, String, String) {

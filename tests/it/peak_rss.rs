@@ -5,7 +5,7 @@
 use std::path::Path;
 use std::process::Command;
 
-use crate::support::{root, EXE};
+use crate::support::{root, Scratch, ScratchFile, EXE};
 
 /// The budget for any input inside the default limits.
 const BUDGET_KB: i64 = 2 * 1024 * 1024;
@@ -56,10 +56,9 @@ fn peak_rss_kb(args: &[&str]) -> (i32, i64) {
     (code, ru.ru_maxrss)
 }
 
-fn tmp(name: &str) -> std::path::PathBuf {
-    let d = std::env::temp_dir().join(format!("focalpose_rss_{name}_{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    d
+/// A path that does not exist yet, in a fresh scratch folder.
+fn tmp(name: &str) -> ScratchFile {
+    Scratch::new(&format!("rss-{name}")).file("out")
 }
 
 fn s(p: &Path) -> &str {

@@ -262,9 +262,7 @@ fn streamed_dump_has_the_bytes_of_the_in_memory_dump() {
     let mut pipe = Pipeline::<f32>::new(cfg, c.renderer.clone(), (640, 640)).unwrap();
     pipe.dump_level = DumpLevel::Full;
     let obs = observation::<f32>(&c);
-    let dir = std::env::temp_dir().join(format!("focalpose_stream_{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = crate::support::Scratch::new("stream");
     let mem = pipe.run(&obs, &mut pred).unwrap();
     // The full level: network input, features and layer taps included.
     for name in ["iter01/net_input", "iter01/features", "iter02/render"] {

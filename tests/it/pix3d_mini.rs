@@ -109,8 +109,7 @@ fn reader_ground_truth_reproduces_the_pybullet_masks() {
 
 #[test]
 fn eval_oracle_scores_every_image_with_zero_error() {
-    let out = std::env::temp_dir().join(format!("focalpose-pix3d-mini-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&out);
+    let out = crate::support::Scratch::new("pix3d-mini").file("out");
     let o = Command::new(EXE)
         .args([
             "eval",

@@ -123,9 +123,7 @@ fn every_readme_command_runs_as_written() {
             "{c}: every path exists in the repository; run it instead"
         );
     }
-    let dir = std::env::temp_dir().join(format!("focalpose-readme-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = crate::support::Scratch::new("readme");
     #[cfg(unix)]
     std::os::unix::fs::symlink(root().join("golden"), dir.join("golden")).unwrap();
     let mut ran = 0;

@@ -207,8 +207,7 @@ fn release_table_entries_match_the_released_log_dict() {
 #[test]
 fn cli_scores_release_predictions_like_the_released_evaluate() {
     let exp = expected();
-    let out = std::env::temp_dir().join(format!("focalpose_released_eval_{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&out);
+    let out = crate::support::Scratch::new("released-eval").file("out");
     let st = std::process::Command::new(EXE)
         .args(["eval", "--quiet", "--pix3d"])
         .arg(fixture())

@@ -83,8 +83,11 @@ fn visible_weights(seed: u64, path: &Path) {
     sd.save_safetensors(path).expect("write weights");
 }
 
-/// The coarse and refiner weight files of the spec (written once per test
-/// process).
+/// The coarse and refiner weight files of the spec, written once per test
+/// process into Cargo's scratch folder for integration tests
+/// (`target/tmp`): the names depend on the seeds only, so a rerun
+/// replaces them (each is written to a file of its own and renamed into
+/// place) and the suite leaves no copies in the system temp directory.
 pub(crate) fn weights() -> &'static (PathBuf, PathBuf) {
     static W: OnceLock<(PathBuf, PathBuf)> = OnceLock::new();
     W.get_or_init(|| {
@@ -93,13 +96,18 @@ pub(crate) fn weights() -> &'static (PathBuf, PathBuf) {
             s["weights"], "visible",
             "the Rust side implements `visible`"
         );
-        let d = std::env::temp_dir().join(format!("focalpose-released-{}", std::process::id()));
+        let d = Path::new(env!("CARGO_TARGET_TMPDIR")).join("released_predictor");
         std::fs::create_dir_all(&d).unwrap();
         let mut out = Vec::new();
         for stage in ["coarse", "refiner"] {
             let seed = s[stage].as_u64().expect("seed");
-            let p = d.join(format!("{stage}_{seed}.safetensors"));
-            visible_weights(seed, &p);
+            let p = d.join(format!("visible_{stage}_{seed}.safetensors"));
+            let part = d.join(format!(
+                "visible_{stage}_{seed}.{}.part",
+                std::process::id()
+            ));
+            visible_weights(seed, &part);
+            std::fs::rename(&part, &p).expect("move the weights into place");
             out.push(p);
         }
         (out[0].clone(), out[1].clone())
@@ -118,9 +126,9 @@ fn join(v: &Value) -> String {
 /// `focalpose run` on the case, as predictor.py ran it.
 fn fresh_run(c: &Value, n_refiner: u64) -> Dump {
     let (coarse, refiner) = weights();
-    let out = std::env::temp_dir().join(format!(
-        "focalpose-released-{}-{}-n{n_refiner}.safetensors",
-        std::process::id(),
+    let scratch = crate::support::Scratch::new("released");
+    let out = scratch.join(format!(
+        "{}-n{n_refiner}.safetensors",
         c["name"].as_str().unwrap()
     ));
     let r = |k: &str| root().join(c[k].as_str().unwrap());
@@ -154,9 +162,7 @@ fn fresh_run(c: &Value, n_refiner: u64) -> Dump {
         "focalpose run failed: {}",
         String::from_utf8_lossy(&o.stderr)
     );
-    let d = Dump::read(&out).expect("fresh dump");
-    let _ = std::fs::remove_file(&out);
-    d
+    Dump::read(&out).expect("fresh dump")
 }
 
 fn mat(d: &Dump, name: &str) -> Vec<f64> {

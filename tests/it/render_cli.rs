@@ -23,9 +23,7 @@ const POSE: &str = "1,0,0,0,-1,0,0,0,-1,0.01,-0.02,1.8";
 
 #[test]
 fn cli_render_writes_all_outputs() {
-    let d = std::env::temp_dir().join(format!("focalpose_cli_render_{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
+    let d = crate::support::Scratch::new("cli-render");
     let (png, depth, mask, ids) = (
         d.join("a.png"),
         d.join("d.npy"),
@@ -155,9 +153,7 @@ fn cli_render_writes_all_outputs() {
 
 #[test]
 fn cli_render_bad_input_exits_2() {
-    let d = std::env::temp_dir().join(format!("focalpose_cli_render_bad_{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
+    let d = crate::support::Scratch::new("cli-render-bad");
     let out = d.join("x.png");
     let m = chair();
     let cases: Vec<(Vec<&str>, &str)> = vec![

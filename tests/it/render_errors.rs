@@ -1,7 +1,7 @@
 //! Bad input to the mesh loader and the renderer (issue 3): a typed error
 //! naming the file/value, or the specified empty render; never a panic.
 
-use crate::support::root;
+use crate::support::{root, Scratch};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
@@ -10,14 +10,8 @@ use focalpose::mesh::{LoadOptions, Mesh};
 use focalpose::render::{RenderParams, Renderer, NO_HIT};
 use focalpose::{Error, Intrinsics, Pose};
 
-fn tmpdir(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!(
-        "focalpose_render_err_{}_{name}",
-        std::process::id()
-    ));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
+fn tmpdir(name: &str) -> Scratch {
+    Scratch::new(&format!("render-err-{name}"))
 }
 
 fn write(dir: &Path, name: &str, text: &str) -> PathBuf {

@@ -4,7 +4,7 @@
 //! bit for bit, and reproduces the torch goldens; safetensors round trip;
 //! every bad-input case gives a typed error naming the culprit.
 
-use crate::support::root;
+use crate::support::{root, Scratch, ScratchFile};
 use focalpose::resnet::weights::{read_safetensors, AnyTensor};
 use focalpose::resnet::{generate_input, generate_weights, FocalPoseNet, ResNetConfig, StateDict};
 use focalpose::{Error, Tensor};
@@ -19,10 +19,9 @@ fn cfg16() -> ResNetConfig {
     ResNetConfig::resnet50().scaled(16)
 }
 
-fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("focalpose-resnet-{}", std::process::id()));
-    std::fs::create_dir_all(&d).unwrap();
-    d.join(name)
+/// The path of file `name` in a fresh scratch folder.
+fn tmp(name: &str) -> ScratchFile {
+    Scratch::new("resnet-checkpoint").file(name)
 }
 
 /// A stored (uncompressed) zip with the given entries.

@@ -24,11 +24,7 @@ fn f64s(t: &AnyTensor) -> Vec<f64> {
 
 #[test]
 fn forward_cli_matches_golden() {
-    let dir = std::env::temp_dir().join(format!("focalpose-resnet-cli-{}", std::process::id()));
-    // A folder of an earlier run with the same pid: `forward -o` refuses
-    // to replace its outputs without --force.
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = crate::support::Scratch::new("resnet-cli");
     let x = generate_input(4, "r50_div16", &[2, 6, 96, 128]);
     let inp = dir.join("in.safetensors");
     write_safetensors(&inp, &[("input".into(), AnyTensor::F32(x))]).unwrap();

@@ -5,7 +5,7 @@
 //! PyBullet TinyRenderer renders (`golden/robust/render_pybullet.py`), whose
 //! segmentation masks equal our renderer's at `--offset 0,1`.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::Command;
 use std::sync::Arc;
 
@@ -19,13 +19,10 @@ use focalpose::render::{Renderer, ROTATION_TOLERANCE};
 use focalpose::{BBox, Config, DatasetKind, Intrinsics, Pose, Profile, Real, Result};
 use serde_json::Value;
 
-use crate::support::{root, EXE};
+use crate::support::{root, Scratch, EXE};
 
-fn tmpdir(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("focalpose-robust-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
+fn tmpdir(name: &str) -> Scratch {
+    Scratch::new(&format!("robust-{name}"))
 }
 
 fn run(args: &[String]) -> (i32, String, String) {

@@ -2,13 +2,13 @@
 //! a Pix3D-format dataset; same seed gives the same bytes, shards give the
 //! full run's scenes, bad input exits 2 naming the problem.
 
-use std::path::{Path, PathBuf};
+use crate::support::{Scratch, ScratchFile};
+use std::path::Path;
 use std::process::Command;
 
-fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("focalpose_{name}_{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    d
+/// A path that does not exist yet, in a fresh scratch folder.
+fn tmp(name: &str) -> ScratchFile {
+    Scratch::new(&format!("synth-{name}")).file("out")
 }
 
 fn synth(args: &[&str], out: &Path) -> std::process::Output {

@@ -14,7 +14,7 @@
 //! - the hook dump (hook.py wrapped around the torch reference's
 //!   PosePredictor-like model) equals the reference's own dump bitwise.
 
-use crate::support::root;
+use crate::support::{root, Scratch, ScratchFile};
 use std::path::{Path, PathBuf};
 
 use focalpose::dump::compare::{compare, compare_with, Tolerances};
@@ -34,10 +34,9 @@ mod common {
     }
 }
 
-fn tmpdir(tag: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("focalpose-report-{tag}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    d
+/// A path that does not exist yet, in a fresh scratch folder.
+fn tmpdir(tag: &str) -> ScratchFile {
+    Scratch::new(&format!("report-{tag}")).file("out")
 }
 
 fn pair() -> (Dump, Dump) {
@@ -157,7 +156,7 @@ fn report_bytes_are_deterministic_across_threads() {
 fn report_dir_that_is_a_file_is_an_io_error() {
     let (a, b) = pair();
     let rep = compare(&a, &b, &Tolerances::default());
-    let f = std::env::temp_dir().join(format!("focalpose-report-file-{}", std::process::id()));
+    let f = Scratch::new("report-file").file("not_a_folder");
     std::fs::write(&f, b"not a folder").unwrap();
     let e = write_report(&f, &a, &b, &rep, &labels()).unwrap_err();
     assert!(matches!(e, Error::Io { .. }), "{e}");

@@ -4,17 +4,16 @@
 //! half is exactly what `focalpose render` draws at the recorded `K_crop_in`
 //! and `TCO_in` (the loop's render, docs/spec.md 4.4).
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::Command;
 
 use focalpose::dump::Dump;
 
-use crate::support::{root, EXE};
+use crate::support::{root, Scratch, ScratchFile, EXE};
 
-fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("fp_train_inputs_{name}_{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    d
+/// A path that does not exist yet, in a fresh scratch folder.
+fn tmp(name: &str) -> ScratchFile {
+    Scratch::new(&format!("train-inputs-{name}")).file("out")
 }
 
 fn write(out: &Path, threads: &str) {
@@ -52,28 +51,24 @@ fn f64s(d: &Dump, name: &str) -> Vec<f64> {
     d.get_f64(name).unwrap_or_else(|e| panic!("{name}: {e}"))
 }
 
-/// `synth --network-inputs ARGS --out (fresh)` exits 2 with every one of
-/// `needles` in its error.
+/// `synth --network-inputs ARGS --out (fresh, in folders that do not
+/// exist)` exits 2 with every one of `needles` in its error, and leaves
+/// nothing behind: no output and none of the folders above it.
 fn assert_refused(args: &[&str], needles: &[&str]) {
+    let scratch = Scratch::new("train-inputs-refused");
     let o = Command::new(EXE)
         .args(["synth", "--network-inputs"])
         .args(args)
         .arg("--out")
-        .arg(tmp("refused"))
+        .arg(scratch.join("new/nested/out"))
         .current_dir(root())
         .output()
         .unwrap();
     assert_eq!(o.status.code(), Some(2), "{args:?}");
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(needles.iter().all(|n| err.contains(n)), "{args:?}: {err}");
-}
-
-/// Remove the test's output folders and their caches.
-fn remove(dirs: &[PathBuf]) {
-    for d in dirs {
-        let _ = std::fs::remove_dir_all(d);
-        let _ = std::fs::remove_dir_all(d.with_extension("cache"));
-    }
+    let left: Vec<_> = std::fs::read_dir(&scratch).unwrap().collect();
+    assert!(left.is_empty(), "{args:?} left {left:?}");
 }
 
 #[test]
@@ -187,7 +182,6 @@ fn shards_are_deterministic_and_match_the_renderer() {
         checked_render += 1;
     }
     assert_eq!(checked_render, 4);
-    remove(&[a, b, ds]);
 }
 
 /// `--from-trained-iterates`: the refiner samples start where the embedded
@@ -262,7 +256,6 @@ fn trained_iterate_samples_are_loop_states() {
         ],
         &["--from-trained-iterates", "120x160"],
     );
-    remove(&[a, b, c]);
 }
 
 /// `--focal-depth-noise STD`: each refiner sample is the noise mode's draw
@@ -326,5 +319,4 @@ fn focal_depth_noise_scales_focal_and_depth_together() {
         &["--n", "1", "--focal-depth-noise=-0.1"],
         &["focal/depth noise", "-0.1"],
     );
-    remove(&[a, c]);
 }

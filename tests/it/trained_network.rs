@@ -11,12 +11,11 @@
 
 use std::process::Command;
 
-use crate::support::{root, EXE};
+use crate::support::{root, Scratch, ScratchFile, EXE};
 
-fn tmp(name: &str) -> std::path::PathBuf {
-    let d = std::env::temp_dir().join(format!("fp_trained_{name}_{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    d
+/// A path that does not exist yet, in a fresh scratch folder.
+fn tmp(name: &str) -> ScratchFile {
+    Scratch::new(&format!("trained-{name}")).file("out")
 }
 
 /// `id -> (e_r, e_t, e_f, e_p)` of an `errors.csv`, in file order.
