@@ -75,6 +75,12 @@ pub struct SynthArgs {
     /// iteration) instead of the noisy ground truth (`synth::training`).
     #[arg(long, requires = "network_inputs")]
     pub from_trained_iterates: bool,
+    /// With --from-trained-iterates: draw the refiner iteration uniformly
+    /// from J to the last (15) instead of from 1, i.e. only the late
+    /// states of the loop.
+    #[arg(long, value_name = "J", default_value_t = 1, requires = "from_trained_iterates",
+          value_parser = clap::value_parser!(u64).range(1..))]
+    pub iterates_from: u64,
     /// Scenes per shard file of --network-inputs.
     #[arg(long, default_value_t = 500, requires = "network_inputs",
           value_parser = clap::value_parser!(u64).range(1..))]
@@ -165,7 +171,9 @@ pub fn run(a: SynthArgs) -> Result<i32> {
                     ),
                 ));
             }
-            crate::synth::training::RefinerInit::TrainedIterates
+            crate::synth::training::RefinerInit::TrainedIterates {
+                first: a.iterates_from as usize,
+            }
         } else {
             crate::synth::training::RefinerInit::Noise
         };

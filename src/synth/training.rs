@@ -28,8 +28,8 @@
 //! where the embedded trained networks' own loop is
 //! ([`crate::pipeline::trained`], f32, the configuration given): the loop
 //! runs from the coarse sample's `theta^0`, and the refiner sample is the
-//! input of its refiner iteration `j` (`j` uniform in `1..=n_refiner`,
-//! drawn after the coarse draws), rebuilt in f64 from that iteration's
+//! input of its refiner iteration `j` (`j` uniform in `first..=n_refiner`,
+//! `first` 1 unless given, drawn after the coarse draws), rebuilt in f64 from that iteration's
 //! `TCO_in` and `K_in` (with `coarse_only` propagation the coarse `K_out`).
 //! A refiner trained on such samples learns the states it meets at
 //! inference (a DAgger-style round); a loop that fails falls back to the
@@ -81,14 +81,19 @@ pub struct RefinerNoise {
 pub enum RefinerInit {
     /// The ground truth with the scaled SPEC 8 refiner noise.
     Noise,
-    /// An iterate of the embedded trained networks' loop.
-    TrainedIterates,
+    /// An iterate of the embedded trained networks' loop: refiner
+    /// iteration `j` uniform in `first..=n_refiner` (`first = 1`: any).
+    TrainedIterates {
+        /// The first refiner iteration that may be drawn (at least 1).
+        first: usize,
+    },
 }
 
 /// The f32 loop of the embedded trained networks (for
 /// [`RefinerInit::TrainedIterates`]).
 struct TrainedLoop {
     pipe: Pipeline<f32>,
+    first: usize,
     predictor: crate::pipeline::NetworkPredictor<f32>,
 }
 
@@ -147,7 +152,10 @@ fn scene_samples(
     let (pose0, k0) = initial_theta(cfg, &bx, &scene.k, (h, w), &pipe.init_points)?;
     let coarse = sample(pipe.network_input(&obs, &k0, &pose0)?, k0, pose0);
     if let Some(tl) = trained {
-        let j = rng.int_range(1, tl.pipe.geometry.config.n_refiner as i64 + 1) as usize;
+        let j = rng.int_range(
+            tl.first as i64,
+            tl.pipe.geometry.config.n_refiner as i64 + 1,
+        ) as usize;
         let obs32 = Observation {
             image: crate::io::picture::hwc_u8_to_chw::<f32>(&rgb, h, w, 3),
             bbox: gt_box.cast(),
@@ -337,7 +345,16 @@ pub fn write_training_inputs(
         .ok_or_else(|| Error::invalid("training inputs", "no scenes"))?;
     let trained = match refiner_init {
         RefinerInit::Noise => None,
-        RefinerInit::TrainedIterates => {
+        RefinerInit::TrainedIterates { first } => {
+            if first == 0 || first > config.n_refiner {
+                return Err(Error::invalid(
+                    "first trained iterate",
+                    format!(
+                        "{first} (the loop has refiner iterations 1 to {})",
+                        config.n_refiner
+                    ),
+                ));
+            }
             let (coarse, refiner) = crate::pipeline::trained::networks::<f32>()?;
             let mut pipe32 = Pipeline::with_points(
                 config.clone(),
@@ -348,6 +365,7 @@ pub fn write_training_inputs(
             pipe32.keep_dump = false;
             Some(TrainedLoop {
                 pipe: pipe32,
+                first,
                 predictor: crate::pipeline::NetworkPredictor { coarse, refiner },
             })
         }
@@ -365,11 +383,14 @@ pub fn write_training_inputs(
     if noise.focal_depth_std > 0.0 {
         info["focal_depth_std"] = serde_json::json!(noise.focal_depth_std);
     }
-    if refiner_init == RefinerInit::TrainedIterates {
+    if let RefinerInit::TrainedIterates { first } = refiner_init {
         // The weights the iterates come from, by content.
         info["refiner_init"] = serde_json::json!({
             "trained_iterates": crate::pipeline::trained::weights_hash(),
         });
+        if first > 1 {
+            info["refiner_init"]["first_iterate"] = serde_json::json!(first);
+        }
     }
     let mut meta = HashMap::new();
     meta.insert("focalpose".to_string(), info.to_string());

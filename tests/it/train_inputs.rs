@@ -258,6 +258,77 @@ fn trained_iterate_samples_are_loop_states() {
     );
 }
 
+/// `--iterates-from J`: the refiner iteration is drawn from J on only. At
+/// J = 15 (the last) every sample is the input of iteration 15: a loop
+/// state (f32), other than the default draw's for some scene, recorded in
+/// the metadata; the coarse samples are unchanged. J beyond the loop, 0,
+/// or without --from-trained-iterates is refused.
+#[test]
+fn late_trained_iterates_only() {
+    let (a, b) = (tmp("late_a"), tmp("late_b"));
+    write_with(
+        &a,
+        "2",
+        &["--from-trained-iterates", "--iterates-from", "15"],
+    );
+    write_with(&b, "2", &["--from-trained-iterates"]);
+    let mut differ = 0;
+    for shard in 0..2 {
+        // The coarse shards: the same tensors (their metadata names the
+        // refiner's draw too).
+        let n = format!("coarse_{shard:04}.safetensors");
+        let (ca, cb) = (
+            Dump::read(&a.join(&n)).unwrap(),
+            Dump::read(&b.join(&n)).unwrap(),
+        );
+        assert_eq!(f64s(&ca, "TCO_in"), f64s(&cb, "TCO_in"), "{n}");
+        assert_eq!(
+            ca.get("input").unwrap().data,
+            cb.get("input").unwrap().data,
+            "{n}"
+        );
+        let da = Dump::read(&a.join(format!("refiner_{shard:04}.safetensors"))).unwrap();
+        let db = Dump::read(&b.join(format!("refiner_{shard:04}.safetensors"))).unwrap();
+        let info = serde_json::Value::Object(da.meta.clone());
+        assert_eq!(info["refiner_init"]["first_iterate"], 15, "{info}");
+        let info_b = serde_json::Value::Object(db.meta.clone());
+        assert!(
+            info_b["refiner_init"].get("first_iterate").is_none(),
+            "{info_b}"
+        );
+        let (ta, tb) = (f64s(&da, "TCO_in"), f64s(&db, "TCO_in"));
+        assert!(ta.iter().all(|v| *v == *v as f32 as f64), "f32 loop states");
+        differ += (0..ta.len() / 16)
+            .filter(|i| ta[16 * i..16 * i + 16] != tb[16 * i..16 * i + 16])
+            .count();
+    }
+    assert!(differ > 0, "every default draw was iteration 15");
+    assert_refused(
+        &[
+            "--from-trained-iterates",
+            "--iterates-from",
+            "16",
+            "--n",
+            "1",
+        ],
+        &["first trained iterate", "16", "1 to 15"],
+    );
+    assert_refused(
+        &[
+            "--from-trained-iterates",
+            "--iterates-from",
+            "0",
+            "--n",
+            "1",
+        ],
+        &["--iterates-from"],
+    );
+    assert_refused(
+        &["--iterates-from", "3", "--n", "1"],
+        &["--from-trained-iterates"],
+    );
+}
+
 /// `--focal-depth-noise STD`: each refiner sample is the noise mode's draw
 /// with its focal length and depth multiplied by one shared factor
 /// `exp(scale STD n)` (the noise scales 1 and 2 alternate): rotation, x
