@@ -167,6 +167,8 @@ pub struct OutDir {
     flag: String,
     dest: PathBuf,
     force: bool,
+    /// The folder that holds the destination and the temporary folder.
+    parent: PathBuf,
     /// `None` once committed.
     tmp: Option<tempfile::TempDir>,
     /// The highest folder above the destination that [`OutDir::prepare`]
@@ -225,6 +227,7 @@ impl OutDir {
                 flag: flag.to_string(),
                 dest: dest.to_path_buf(),
                 force,
+                parent,
                 tmp: Some(tmp),
                 created,
             }),
@@ -263,12 +266,12 @@ impl OutDir {
             format!("{manifest:#}\n").as_bytes(),
         )?;
         let exists = check_replaceable(&self.flag, &self.dest, self.force)?;
-        let parent = self.path().parent().unwrap_or(Path::new(".")).to_path_buf();
+        let parent = &self.parent;
         let old = if exists {
             let aside = tempfile::Builder::new()
                 .prefix(".focalpose-old-")
-                .tempdir_in(&parent)
-                .map_err(|e| Error::io(&parent, e))?;
+                .tempdir_in(parent)
+                .map_err(|e| Error::io(parent, e))?;
             let aside = aside.keep();
             std::fs::rename(&self.dest, &aside).map_err(|e| Error::io(&self.dest, e))?;
             Some(aside)
@@ -301,11 +304,8 @@ impl Drop for OutDir {
     /// empty.
     fn drop(&mut self) {
         if let Some(tmp) = self.tmp.take() {
-            let parent = tmp.path().parent().map(Path::to_path_buf);
             drop(tmp);
-            if let Some(p) = parent {
-                remove_created(&p, self.created.as_deref());
-            }
+            remove_created(&self.parent, self.created.as_deref());
         }
     }
 }

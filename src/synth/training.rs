@@ -29,8 +29,9 @@
 //! ([`crate::pipeline::trained`], f32, the configuration given): the loop
 //! runs from the coarse sample's `theta^0`, and the refiner sample is the
 //! input of its refiner iteration `j` (`j` uniform in `first..=n_refiner`,
-//! `first` 1 unless given, drawn after the coarse draws), rebuilt in f64 from that iteration's
-//! `TCO_in` and `K_in` (with `coarse_only` propagation the coarse `K_out`).
+//! `first` 1 unless given, drawn after the coarse draws), rebuilt in f64
+//! from that iteration's `TCO_in` and `K_in` (with `coarse_only`
+//! propagation the coarse `K_out`).
 //! A refiner trained on such samples learns the states it meets at
 //! inference (a DAgger-style round); a loop that fails falls back to the
 //! noise draws.
