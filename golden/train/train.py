@@ -167,9 +167,11 @@ def loss_fn(pose9, vf, g, points, cfg):
     return total, parts
 
 
-def lr_at(step, steps, lr, warmup=200):
+def lr_at(step, steps, lr, warmup=200, schedule="cosine"):
     if step < warmup:
         return lr * (step + 1) / warmup
+    if schedule == "constant":
+        return lr
     return 0.5 * lr * (1 + math.cos(math.pi * (step - warmup) / max(1, steps - warmup)))
 
 
@@ -185,6 +187,12 @@ def main():
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--save-every", type=int, default=250)
+    ap.add_argument("--schedule", choices=["cosine", "constant"], default="cosine",
+                    help="learning rate after the warm-up: cosine decay to 0 (default) or constant "
+                    "(for weight averaging, see --snapshot-every and average.py)")
+    ap.add_argument("--snapshot-every", type=int, default=0,
+                    help="also write the weights every N steps as OUT/snapshot_STEP.safetensors "
+                    "(eval-mode BatchNorm statistics), for average.py; 0: none")
     ap.add_argument("--resume", action="store_true")
     ap.add_argument("--init", help="start from these weights (a safetensors file train.py or export.py "
                     "wrote: parameters and BatchNorm statistics) with a fresh optimizer and schedule; "
@@ -228,7 +236,7 @@ def main():
         idx = np.sort(perm[pos * a.batch:(pos + 1) * a.batch])
         x, g = data.batch(idx)
         for gr in opt.param_groups:
-            gr["lr"] = lr_at(step, a.steps, a.lr)
+            gr["lr"] = lr_at(step, a.steps, a.lr, schedule=a.schedule)
         pose9, vf = model(x)
         loss, parts = loss_fn(pose9, vf, g, data.points, cfg)
         opt.zero_grad()
@@ -239,10 +247,14 @@ def main():
         if step % 25 == 0 or step == 1:
             line = (f"step {step} epoch {epoch} loss {loss.item():.5f} rot {parts['rot']:.4f} "
                     f"xy {parts['xy']:.4f} z {parts['z']:.4f} |dlnf| {parts['f']:.4f} dr {parts['dr']:.2f} "
-                    f"lr {lr_at(step - 1, a.steps, a.lr):.2e} t {time.time() - t0:.0f}s")
+                    f"lr {lr_at(step - 1, a.steps, a.lr, schedule=a.schedule):.2e} t {time.time() - t0:.0f}s")
             print(line, flush=True)
             log.write(line + "\n")
             log.flush()
+        if a.snapshot_every and step % a.snapshot_every == 0:
+            snap = os.path.join(a.out, f"snapshot_{step:05d}.safetensors")
+            save_file(state_dict_f32(model), snap + ".tmp", metadata={"step": str(step)})
+            os.replace(snap + ".tmp", snap)
         if step % a.save_every == 0 or step == a.steps:
             torch.save(dict(model=model.state_dict(), opt=opt.state_dict(), step=step,
                             torch_rng=torch.get_rng_state()), state_path + ".tmp")
