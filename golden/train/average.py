@@ -13,6 +13,7 @@ the input dtype (float32) once; other tensors are taken from the first
 input. Deterministic: the same inputs give the same bytes.
 """
 
+import json
 import os
 import sys
 
@@ -29,6 +30,18 @@ def parse(arg):
         except ValueError:
             pass
     return 1.0, arg
+
+
+# Metadata keys train.py writes that describe the layout: every input must
+# agree on them, and the average carries them.
+LAYOUT = ("stage", "arch", "width_divisor", "net_size")
+
+
+def metadata(path):
+    """The `__metadata__` of a safetensors file ({} when absent)."""
+    with open(path, "rb") as fh:
+        n = int.from_bytes(fh.read(8), "little")
+        return json.loads(fh.read(n)).get("__metadata__", {})
 
 
 def main():
@@ -56,8 +69,14 @@ def main():
             avg[k] = acc.astype(v0.dtype)
         else:
             avg[k] = v0
-    meta = {"command": " ".join(["average.py"] + sys.argv[1:]),
-            "inputs": " ".join(f"{x}:{os.path.basename(p)}" for x, p in items)}
+    metas = [metadata(p) for _, p in items]
+    layout = {k: metas[0][k] for k in LAYOUT if k in metas[0]}
+    for (_, p), m in zip(items, metas):
+        theirs = {k: m[k] for k in LAYOUT if k in m}
+        if theirs != layout:
+            raise SystemExit(f"{p}: layout metadata {theirs} differs from {items[0][1]}'s {layout}")
+    meta = dict(layout, command=" ".join(["average.py"] + sys.argv[1:]),
+                inputs=" ".join(f"{x}:{p}" for x, p in items))
     save_file(avg, out + ".tmp", metadata=meta)
     os.replace(out + ".tmp", out)
 

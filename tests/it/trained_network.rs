@@ -194,9 +194,9 @@ fn run_trained_on_a_heldout_image_is_the_eval_run() {
     // iterations of a loop that wanders near its solution, moves the end
     // point a little (measured with the committed weights on this image,
     // whose focal length and depth the refiner walks down from the coarse
-    // network's +25 %: e_t 0.0110 direct, 0.0082 winograd2, 0.0119
-    // winograd4, 0.0032 winograd; e_f 0.0154, 0.0024, 0.0147, 0.0227: the
-    // end points are within 1.3 % of each other); it stays within 0.02 +
+    // network's +25 %: e_t 0.0172 direct, 0.0176 winograd2, 0.0157
+    // winograd4, 0.0268 winograd; e_f 0.0288, 0.0283, 0.0314, 0.0464: the
+    // end points are within 1.8 % of each other); it stays within 0.02 +
     // 10 % of the direct errors.
     for algo in ["winograd2", "winograd4", "winograd"] {
         let (wt, wf) = run_trained_heldout_0(&["--conv3x3", algo]);
