@@ -81,6 +81,13 @@ pub struct SynthArgs {
     #[arg(long, value_name = "J", default_value_t = 1, requires = "from_trained_iterates",
           value_parser = clap::value_parser!(u64).range(1..))]
     pub iterates_from: u64,
+    /// With --from-trained-iterates: mirror the iterate of every odd scene
+    /// through the ground truth along the focal/depth direction (f and z
+    /// both scaled so that their shared log error changes sign; the rest of
+    /// the pose stays), so the set carries no sign of the loop's own bias
+    /// along that direction.
+    #[arg(long, requires = "from_trained_iterates")]
+    pub mirror_focal_depth: bool,
     /// Scenes per shard file of --network-inputs.
     #[arg(long, default_value_t = 500, requires = "network_inputs",
           value_parser = clap::value_parser!(u64).range(1..))]
@@ -173,6 +180,7 @@ pub fn run(a: SynthArgs) -> Result<i32> {
             }
             crate::synth::training::RefinerInit::TrainedIterates {
                 first: a.iterates_from as usize,
+                mirror: a.mirror_focal_depth,
             }
         } else {
             crate::synth::training::RefinerInit::Noise

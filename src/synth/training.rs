@@ -34,7 +34,10 @@
 //! propagation the coarse `K_out`).
 //! A refiner trained on such samples learns the states it meets at
 //! inference (a DAgger-style round); a loop that fails falls back to the
-//! noise draws.
+//! noise draws. With `mirror`, the iterate of every odd scene is then
+//! mirrored through the ground truth along the focal/depth direction
+//! ([`mirror_focal_depth`]), so that the set's shared focal/depth error has
+//! no sign the loop's bias gave it.
 //!
 //! Noise stream of scene `i`: `Rng::stream(seed ^ 0xD1B54A32D192ED03, i)`,
 //! coarse draws first.
@@ -87,6 +90,9 @@ pub enum RefinerInit {
     TrainedIterates {
         /// The first refiner iteration that may be drawn (at least 1).
         first: usize,
+        /// Mirror the iterates of odd scenes through the ground truth along
+        /// the focal/depth direction ([`mirror_focal_depth`]).
+        mirror: bool,
     },
 }
 
@@ -95,6 +101,7 @@ pub enum RefinerInit {
 struct TrainedLoop {
     pipe: Pipeline<f32>,
     first: usize,
+    mirror: bool,
     predictor: crate::pipeline::NetworkPredictor<f32>,
 }
 
@@ -168,8 +175,11 @@ fn scene_samples(
         };
         if let Ok(run) = tl.pipe.run_from(&obs32, pose0.cast(), k0.cast(), &mut pred) {
             if let Some(it) = run.iterations.get(j) {
-                let (pose_j, k_j): (Pose<f64>, Intrinsics<f64>) =
+                let (mut pose_j, mut k_j): (Pose<f64>, Intrinsics<f64>) =
                     (it.pose_in.cast(), it.k_in.cast());
+                if tl.mirror && index % 2 == 1 {
+                    (pose_j, k_j) = mirror_focal_depth(&pose_j, &k_j, &scene.pose, &scene.k);
+                }
                 if let Ok(ni) = pipe.network_input(&obs, &k_j, &pose_j) {
                     return Ok(SceneSamples {
                         index,
@@ -212,6 +222,33 @@ fn scene_samples(
                 .unwrap_or_else(|| "f <= 0 or z <= 0".into())
         ),
     ))
+}
+
+/// `(TCO, K)` mirrored through the ground truth `(TCO*, K*)` along the
+/// focal/depth direction: with `a = (ln(f/f*) + ln(z/z*)) / 2` (the error
+/// both share, which keeps the object's apparent size), `f` and `z` are
+/// both multiplied by `exp(-2a)`, so the shared error becomes `-a` and
+/// everything else (rotation, `x`, `y`, the difference of the two log
+/// errors) stays. The image barely tells the two apart; a refiner trained
+/// on both learns no bias along that direction from its own loop's.
+pub fn mirror_focal_depth(
+    tco: &Pose<f64>,
+    k: &Intrinsics<f64>,
+    tco_gt: &Pose<f64>,
+    k_gt: &Intrinsics<f64>,
+) -> (Pose<f64>, Intrinsics<f64>) {
+    let a = 0.5 * (libm::log(k.fx / k_gt.fx) + libm::log(tco.t[2] / tco_gt.t[2]));
+    let s = libm::exp(-2.0 * a);
+    let mut pose = *tco;
+    pose.t[2] *= s;
+    (
+        pose,
+        Intrinsics {
+            fx: k.fx * s,
+            fy: k.fy * s,
+            ..*k
+        },
+    )
 }
 
 fn k_flat(k: &Intrinsics<f64>) -> [f64; 9] {
@@ -346,7 +383,7 @@ pub fn write_training_inputs(
         .ok_or_else(|| Error::invalid("training inputs", "no scenes"))?;
     let trained = match refiner_init {
         RefinerInit::Noise => None,
-        RefinerInit::TrainedIterates { first } => {
+        RefinerInit::TrainedIterates { first, mirror } => {
             if first == 0 || first > config.n_refiner {
                 return Err(Error::invalid(
                     "first trained iterate",
@@ -367,6 +404,7 @@ pub fn write_training_inputs(
             Some(TrainedLoop {
                 pipe: pipe32,
                 first,
+                mirror,
                 predictor: crate::pipeline::NetworkPredictor { coarse, refiner },
             })
         }
@@ -384,13 +422,16 @@ pub fn write_training_inputs(
     if noise.focal_depth_std > 0.0 {
         info["focal_depth_std"] = serde_json::json!(noise.focal_depth_std);
     }
-    if let RefinerInit::TrainedIterates { first } = refiner_init {
+    if let RefinerInit::TrainedIterates { first, mirror } = refiner_init {
         // The weights the iterates come from, by content.
         info["refiner_init"] = serde_json::json!({
             "trained_iterates": crate::pipeline::trained::weights_hash(),
         });
         if first > 1 {
             info["refiner_init"]["first_iterate"] = serde_json::json!(first);
+        }
+        if mirror {
+            info["refiner_init"]["mirror_focal_depth"] = serde_json::json!("odd scenes");
         }
     }
     let mut meta = HashMap::new();

@@ -329,6 +329,89 @@ fn late_trained_iterates_only() {
     );
 }
 
+/// `--from-trained-iterates --mirror-focal-depth`: the iterates of even
+/// scenes are the unmirrored run's, bit for bit; those of odd scenes have
+/// the same rotation, x, y and principal point, the same `f / z` to
+/// rounding, and the opposite shared focal/depth log error
+/// `(ln f/f* + ln z/z*) / 2` (checked on scenes where it is not tiny); the
+/// metadata records it; without `--from-trained-iterates` it is refused.
+#[test]
+fn mirrored_trained_iterates() {
+    let (a, b) = (tmp("mirror_a"), tmp("mirror_b"));
+    write_with(
+        &a,
+        "2",
+        &["--from-trained-iterates", "--mirror-focal-depth"],
+    );
+    write_with(&b, "2", &["--from-trained-iterates"]);
+    let (mut even, mut odd) = (0, 0);
+    for shard in 0..2 {
+        let n = format!("refiner_{shard:04}.safetensors");
+        let (da, db) = (
+            Dump::read(&a.join(&n)).unwrap(),
+            Dump::read(&b.join(&n)).unwrap(),
+        );
+        let info = serde_json::Value::Object(da.meta.clone());
+        assert_eq!(
+            info["refiner_init"]["mirror_focal_depth"], "odd scenes",
+            "{info}"
+        );
+        let info_b = serde_json::Value::Object(db.meta.clone());
+        assert!(
+            info_b["refiner_init"].get("mirror_focal_depth").is_none(),
+            "{info_b}"
+        );
+        let scenes = f64s(&da, "scene");
+        assert_eq!(scenes, f64s(&db, "scene"));
+        let (ta, tb, tg) = (
+            f64s(&da, "TCO_in"),
+            f64s(&db, "TCO_in"),
+            f64s(&da, "TCO_gt"),
+        );
+        let (ka, kb, kg) = (f64s(&da, "K_in"), f64s(&db, "K_in"), f64s(&da, "K_gt"));
+        for (i, scene) in scenes.iter().enumerate() {
+            let (t, k) = (16 * i..16 * i + 16, 9 * i..9 * i + 9);
+            if *scene as u64 % 2 == 0 {
+                assert_eq!(ta[t.clone()], tb[t], "scene {scene}");
+                assert_eq!(ka[k.clone()], kb[k], "scene {scene}");
+                even += 1;
+                continue;
+            }
+            let (ta, tb, tg) = (&ta[t.clone()], &tb[t.clone()], &tg[t]);
+            let (ka, kb, kg) = (&ka[k.clone()], &kb[k.clone()], &kg[k]);
+            // Rotation rows and x, y unchanged; cx, cy unchanged.
+            for j in [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10] {
+                assert_eq!(ta[j], tb[j], "scene {scene} TCO[{j}]");
+            }
+            assert_eq!((ka[2], ka[5]), (kb[2], kb[5]), "scene {scene}");
+            let ratio = |k: &[f64], t: &[f64]| k[0] / t[11];
+            assert!(
+                (ratio(ka, ta) / ratio(kb, tb) - 1.0).abs() < 1e-12,
+                "scene {scene}: f/z {} vs {}",
+                ratio(ka, ta),
+                ratio(kb, tb)
+            );
+            let shared = |k: &[f64], t: &[f64]| 0.5 * ((k[0] / kg[0]).ln() + (t[11] / tg[11]).ln());
+            let (sa, sb) = (shared(ka, ta), shared(kb, tb));
+            assert!(
+                (sa + sb).abs() < 1e-9,
+                "scene {scene}: shared error {sa} vs {sb}"
+            );
+            if sb.abs() > 1e-3 {
+                odd += 1;
+            }
+        }
+    }
+    assert!(
+        even >= 2 && odd >= 1,
+        "even {even}, odd with a shared error {odd}"
+    );
+    assert_refused(
+        &["--mirror-focal-depth", "--n", "1"],
+        &["--from-trained-iterates"],
+    );
+}
+
 /// `--focal-depth-noise STD`: each refiner sample is the noise mode's draw
 /// with its focal length and depth multiplied by one shared factor
 /// `exp(scale STD n)` (the noise scales 1 and 2 alternate): rotation, x
