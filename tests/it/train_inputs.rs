@@ -371,7 +371,7 @@ fn mirrored_trained_iterates() {
         let (ka, kb, kg) = (f64s(&da, "K_in"), f64s(&db, "K_in"), f64s(&da, "K_gt"));
         for (i, scene) in scenes.iter().enumerate() {
             let (t, k) = (16 * i..16 * i + 16, 9 * i..9 * i + 9);
-            if *scene as u64 % 2 == 0 {
+            if (*scene as u64).is_multiple_of(2) {
                 assert_eq!(ta[t.clone()], tb[t], "scene {scene}");
                 assert_eq!(ka[k.clone()], kb[k], "scene {scene}");
                 even += 1;
