@@ -10,14 +10,16 @@ one layout, e.g. refiner rounds that started from one another). Each float
 tensor, parameters and BatchNorm running statistics alike, is the weighted
 mean of the inputs' computed in float64 in the order given and rounded to
 the input dtype (float32) once; other tensors are taken from the first
-input. Deterministic: the same inputs give the same bytes.
+input. Deterministic in its tensors: the same inputs give the same tensor
+bytes (the order of the header's metadata keys is the safetensors
+writer's and varies from run to run, as in train.py's files).
 """
 
-import json
 import os
 import sys
 
 import numpy as np
+from safetensors import safe_open
 from safetensors.numpy import load_file, save_file
 
 
@@ -38,10 +40,9 @@ LAYOUT = ("stage", "arch", "width_divisor", "net_size")
 
 
 def metadata(path):
-    """The `__metadata__` of a safetensors file ({} when absent)."""
-    with open(path, "rb") as fh:
-        n = int.from_bytes(fh.read(8), "little")
-        return json.loads(fh.read(n)).get("__metadata__", {})
+    """The metadata of a safetensors file ({} when absent)."""
+    with safe_open(path, "np") as fh:
+        return fh.metadata() or {}
 
 
 def main():
@@ -52,6 +53,12 @@ def main():
     if not (w > 0).all():
         raise SystemExit(f"weights must be positive: {w.tolist()}")
     w /= w.sum()
+    metas = [metadata(p) for _, p in items]
+    layout = {k: metas[0][k] for k in LAYOUT if k in metas[0]}
+    for (_, p), m in zip(items, metas):
+        theirs = {k: m[k] for k in LAYOUT if k in m}
+        if theirs != layout:
+            raise SystemExit(f"{p}: layout metadata {theirs} differs from {items[0][1]}'s {layout}")
     nets = [load_file(p) for _, p in items]
     for (_, p), d in zip(items, nets):
         if d.keys() != nets[0].keys():
@@ -69,12 +76,6 @@ def main():
             avg[k] = acc.astype(v0.dtype)
         else:
             avg[k] = v0
-    metas = [metadata(p) for _, p in items]
-    layout = {k: metas[0][k] for k in LAYOUT if k in metas[0]}
-    for (_, p), m in zip(items, metas):
-        theirs = {k: m[k] for k in LAYOUT if k in m}
-        if theirs != layout:
-            raise SystemExit(f"{p}: layout metadata {theirs} differs from {items[0][1]}'s {layout}")
     meta = dict(layout, command=" ".join(["average.py"] + sys.argv[1:]),
                 inputs=" ".join(f"{x}:{p}" for x, p in items))
     save_file(avg, out + ".tmp", metadata=meta)

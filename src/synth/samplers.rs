@@ -230,17 +230,27 @@ pub fn focal_depth_noise(
     std: f64,
 ) -> Result<(Pose<f64>, Intrinsics<f64>)> {
     crate::base::error::ensure_finite("focal_depth_noise std", &[std])?;
-    let s = libm::exp(std * rng.normal());
+    Ok(scale_focal_depth(tco, k, libm::exp(std * rng.normal())))
+}
+
+/// `(tco, k)` with the focal length (`fx`, `fy`) and the depth `t_z` both
+/// multiplied by `s`: a move along the focal / depth ambiguity
+/// ([`focal_depth_noise`], `synth::training::mirror_focal_depth`).
+pub fn scale_focal_depth(
+    tco: &Pose<f64>,
+    k: &Intrinsics<f64>,
+    s: f64,
+) -> (Pose<f64>, Intrinsics<f64>) {
     let mut pose = *tco;
     pose.t[2] *= s;
-    Ok((
+    (
         pose,
         Intrinsics {
             fx: k.fx * s,
             fy: k.fy * s,
             ..*k
         },
-    ))
+    )
 }
 
 /// Coarse training input box (SPEC 8, release `perturb_detections`) for an

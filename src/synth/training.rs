@@ -65,7 +65,9 @@ use crate::io::safetensors::{serialize, Data, NamedTensor};
 use crate::pipeline::{MeshPoints, NetworkInput, Observation, Pipeline};
 use crate::stages::init::initial_theta;
 use crate::stages::render::Renderer;
-use crate::synth::samplers::{focal_depth_noise, perturb_box, refiner_noise_scaled, Rng};
+use crate::synth::samplers::{
+    focal_depth_noise, perturb_box, refiner_noise_scaled, scale_focal_depth, Rng,
+};
 use crate::synth::writer::{compose_scene, sample_scenes, Scene, SynthMesh};
 use crate::{BBox, Error, Intrinsics, Pose, Result, Tensor};
 
@@ -238,17 +240,7 @@ pub fn mirror_focal_depth(
     k_gt: &Intrinsics<f64>,
 ) -> (Pose<f64>, Intrinsics<f64>) {
     let a = 0.5 * (libm::log(k.fx / k_gt.fx) + libm::log(tco.t[2] / tco_gt.t[2]));
-    let s = libm::exp(-2.0 * a);
-    let mut pose = *tco;
-    pose.t[2] *= s;
-    (
-        pose,
-        Intrinsics {
-            fx: k.fx * s,
-            fy: k.fy * s,
-            ..*k
-        },
-    )
+    scale_focal_depth(tco, k, libm::exp(-2.0 * a))
 }
 
 fn k_flat(k: &Intrinsics<f64>) -> [f64; 9] {
