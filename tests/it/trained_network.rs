@@ -194,12 +194,13 @@ fn run_trained_on_a_heldout_image_is_the_eval_run() {
     // iterations of a loop that wanders near its solution, moves the end
     // point a little (measured with the committed weights on this image,
     // whose focal length and depth the refiner walks down from the coarse
-    // network's +15 % and +17 %: e_t 0.0071 direct, 0.0240 winograd2,
-    // 0.0198 winograd4, 0.0189 winograd; e_f 0.0088, 0.0257, 0.0281,
-    // 0.0258: the end points are within 2 % of each other, along the
-    // focal/depth ambiguity; 2.5 % with the weights before); it stays
-    // within 0.03 + 10 % of the direct errors (0.02 + 10 % until the
-    // weights of 2026-12-21, evening, whose end points were within 1.8 %).
+    // network's +15 % and +17 %: e_t 0.0319 direct, 0.0240 winograd2,
+    // 0.0340 winograd4, 0.0511 winograd; e_f 0.0355, 0.0292, 0.0386,
+    // 0.0609: the end points are within 3 % of each other, along the
+    // focal/depth ambiguity; 2-2.5 % with the two sets of weights before);
+    // it stays within 0.03 + 10 % of the direct errors (0.02 + 10 % until
+    // the weights of 2026-12-21, evening, whose end points were within
+    // 1.8 %).
     for algo in ["winograd2", "winograd4", "winograd"] {
         let (wt, wf) = run_trained_heldout_0(&["--conv3x3", algo]);
         eprintln!("{algo}: e_t {wt} (direct {e_t}), e_f {wf} (direct {e_f})");
