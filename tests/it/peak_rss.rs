@@ -243,7 +243,8 @@ fn compare_and_replay_memory_does_not_follow_the_dump_size() {
         a
     };
     let mut peaks = Vec::new();
-    for it in ["15", "200"] {
+    // 100 iterations: a dump 6x that of 15 (the bug held 3x the dump).
+    for it in ["15", "100"] {
         let dump = d.join(format!("d{it}.safetensors"));
         let mut a = base(&[
             "--profile",
@@ -273,10 +274,10 @@ fn compare_and_replay_memory_does_not_follow_the_dump_size() {
         eprintln!("{it} iterations ({bytes} B dump): compare {ck} KiB, replay {rk} KiB");
         peaks.push((bytes, ck, rk));
     }
-    let ((b15, c15, r15), (b200, c200, r200)) = (peaks[0], peaks[1]);
-    assert!(b200 > 10 * b15 && b15 > 10_000_000, "{b15} {b200}");
-    assert!(c200 < c15 + 32 * 1024, "compare: {c15} KiB -> {c200} KiB");
-    assert!(r200 < r15 + 32 * 1024, "replay: {r15} KiB -> {r200} KiB");
+    let ((b15, c15, r15), (b100, c100, r100)) = (peaks[0], peaks[1]);
+    assert!(b100 > 5 * b15 && b15 > 10_000_000, "{b15} {b100}");
+    assert!(c100 < c15 + 32 * 1024, "compare: {c15} KiB -> {c100} KiB");
+    assert!(r100 < r15 + 32 * 1024, "replay: {r15} KiB -> {r100} KiB");
     let _ = std::fs::remove_dir_all(&d);
 }
 

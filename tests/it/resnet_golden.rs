@@ -54,38 +54,83 @@ fn cfg_for(tag: &str) -> ResNetConfig {
     }
 }
 
-fn check_case<T: Real>(
+/// The forward of `net` (in `algo`) on the case's input, compared with
+/// the torch golden of its own precision, then with those of `also` (f32
+/// against torch f64): the worst relative error against each.
+#[allow(clippy::too_many_arguments)]
+fn check_net<T: Real>(
     g: &BTreeMap<String, AnyTensor>,
     tag: &str,
     seed: u64,
     shape: &[usize],
     tol: f64,
-) -> f64 {
-    check_case_with::<T>(g, tag, seed, shape, tol, Conv3x3::Direct, &[])[0]
-}
-
-fn check_case_with<T: Real>(
-    g: &BTreeMap<String, AnyTensor>,
-    tag: &str,
-    seed: u64,
-    shape: &[usize],
-    tol: f64,
+    net: &mut FocalPoseNet<T>,
     algo: Conv3x3,
     also: &[&str],
 ) -> Vec<f64> {
-    let cfg = cfg_for(tag);
-    let sd = generate_weights(&cfg, seed);
-    let mut net = FocalPoseNet::<T>::from_state_dict(&cfg, &sd).unwrap();
     net.set_conv3x3(algo);
     let x: Tensor<T> = generate_input(seed, tag, shape).cast();
     let out: ForwardOutput<T> = net.forward(&x, true).unwrap();
     let own = if T::BYTES == 4 { "f32" } else { "f64" };
-    // The golden of this precision, then those of `also` (f32 against
-    // torch f64): the worst relative error against each.
     std::iter::once(own)
         .chain(also.iter().copied())
         .map(|dn| compare(g, tag, shape, tol, algo, own, dn, &out))
         .collect()
+}
+
+/// One golden case: the direct forward in f32 and f64 against torch, then
+/// each opt-in Winograd mode of `algos` on the same networks (weights
+/// generated once): f64 within the f64 tolerance; f32 within the f32
+/// tolerance of torch f32, and against torch f64 within
+/// WINOGRAD_F32_VS_F64 of the direct f32 forward's own error there
+/// (docs/performance.md has the measured values).
+fn check_case(tag: &str, seed: u64, shape: &[usize], algos: &[Conv3x3]) {
+    let g = golden();
+    let cfg = cfg_for(tag);
+    let sd = generate_weights(&cfg, seed);
+    let mut n32 = FocalPoseNet::<f32>::from_state_dict(&cfg, &sd).unwrap();
+    let mut n64 = FocalPoseNet::<f64>::from_state_dict(&cfg, &sd).unwrap();
+    drop(sd);
+    let d32 = check_net(
+        &g,
+        tag,
+        seed,
+        shape,
+        TOL_F32,
+        &mut n32,
+        Conv3x3::Direct,
+        &["f64"],
+    );
+    let d64 = check_net(
+        &g,
+        tag,
+        seed,
+        shape,
+        TOL_F64,
+        &mut n64,
+        Conv3x3::Direct,
+        &[],
+    )[0];
+    eprintln!(
+        "{tag} direct: f32 vs torch f32 {:.3e}, vs torch f64 {:.3e}, f64 vs torch f64 {d64:.3e}",
+        d32[0], d32[1]
+    );
+    let direct = d32[1];
+    for &algo in algos {
+        let w = check_net(&g, tag, seed, shape, TOL_F32, &mut n32, algo, &["f64"]);
+        let w64 = check_net(&g, tag, seed, shape, TOL_F64, &mut n64, algo, &[])[0];
+        eprintln!(
+            "winograd {tag} {algo:?}: f32 vs torch f32 {:.3e}, vs torch f64 {:.3e} \
+             (direct f32 {direct:.3e}), f64 vs torch f64 {w64:.3e}",
+            w[0], w[1]
+        );
+        assert!(
+            w[1] <= WINOGRAD_F32_VS_F64 * direct,
+            "{tag} {algo:?}: f32 error against torch f64 {:.3e} > \
+             {WINOGRAD_F32_VS_F64} x the direct forward's {direct:.3e}",
+            w[1]
+        );
+    }
 }
 
 /// The worst relative error of `out` (computed in `own`) against the torch
@@ -159,78 +204,36 @@ fn compare<T: Real>(
     worst
 }
 
+/// The single Winograd modes run on the three smaller cases (ResNet-50 at
+/// 200x300 among them); at 240x320 the per-layer `Winograd` mixes both
+/// (F(4x4) on layer1/2, F(2x2) on layer3/4). 640x640, the slowest case,
+/// is checked direct only; its Winograd errors were measured once (1.3e-6
+/// direct, 1.3e-6 F(2x2), 9.5e-7 F(4x4); docs/performance.md).
+const SINGLE_MODES: [Conv3x3; 2] = [Conv3x3::Winograd2, Conv3x3::Winograd4];
+
 #[test]
-fn resnet50_release_240x320_batch2_f32_f64() {
-    let g = golden();
-    let w32 = check_case::<f32>(&g, "r50_release", 1, &[2, 6, 240, 320], TOL_F32);
-    let w64 = check_case::<f64>(&g, "r50_release", 1, &[2, 6, 240, 320], TOL_F64);
-    eprintln!("r50_release worst: f32 {w32:.3e}, f64 {w64:.3e}");
+fn resnet50_release_240x320_batch2_direct_and_winograd() {
+    check_case("r50_release", 1, &[2, 6, 240, 320], &[Conv3x3::Winograd]);
 }
 
 #[test]
-fn resnet50_cars_200x300_f32_f64() {
-    let g = golden();
-    check_case::<f32>(&g, "r50_cars", 2, &[1, 6, 200, 300], TOL_F32);
-    check_case::<f64>(&g, "r50_cars", 2, &[1, 6, 200, 300], TOL_F64);
+fn resnet50_cars_200x300_direct_and_winograd() {
+    check_case("r50_cars", 2, &[1, 6, 200, 300], &SINGLE_MODES);
 }
 
 #[test]
 fn resnet50_pix3d_640x640_f32_f64() {
-    let g = golden();
-    check_case::<f32>(&g, "r50_pix3d", 3, &[1, 6, 640, 640], TOL_F32);
-    check_case::<f64>(&g, "r50_pix3d", 3, &[1, 6, 640, 640], TOL_F64);
+    check_case("r50_pix3d", 3, &[1, 6, 640, 640], &[]);
 }
 
 #[test]
-fn resnet50_div16_and_resnet18_div8() {
-    let g = golden();
-    check_case::<f32>(&g, "r50_div16", 4, &[2, 6, 96, 128], TOL_F32);
-    check_case::<f64>(&g, "r50_div16", 4, &[2, 6, 96, 128], TOL_F64);
-    check_case::<f32>(&g, "r18_div8", 5, &[1, 6, 64, 96], TOL_F32);
-    check_case::<f64>(&g, "r18_div8", 5, &[1, 6, 64, 96], TOL_F64);
+fn resnet50_div16_direct_and_winograd() {
+    check_case("r50_div16", 4, &[2, 6, 96, 128], &SINGLE_MODES);
 }
 
-/// The opt-in Winograd convolutions against the same torch goldens: f64
-/// within the f64 tolerance; f32 within the f32 tolerance of torch f32,
-/// and against torch f64 within WINOGRAD_F32_VS_F64 of the direct f32
-/// forward's own error there (docs/performance.md has the measured
-/// values).
 #[test]
-fn winograd_against_torch_goldens() {
-    let g = golden();
-    for (tag, seed, shape) in [
-        ("r50_release", 1u64, &[2usize, 6, 240, 320][..]),
-        ("r50_cars", 2, &[1, 6, 200, 300]),
-        ("r50_div16", 4, &[2, 6, 96, 128]),
-        ("r18_div8", 5, &[1, 6, 64, 96]),
-    ] {
-        // (640x640, the slowest case, was measured once: 1.3e-6 direct,
-        // 1.3e-6 F(2x2), 9.5e-7 F(4x4); docs/performance.md.)
-        let direct =
-            check_case_with::<f32>(&g, tag, seed, shape, TOL_F32, Conv3x3::Direct, &["f64"])[1];
-        // `Winograd` picks per layer: checked where it mixes both (at
-        // 240x320: F(4x4) on layer1/2, F(2x2) on layer3/4).
-        let algos: &[Conv3x3] = if tag == "r50_release" {
-            &[Conv3x3::Winograd2, Conv3x3::Winograd4, Conv3x3::Winograd]
-        } else {
-            &[Conv3x3::Winograd2, Conv3x3::Winograd4]
-        };
-        for &algo in algos {
-            let w = check_case_with::<f32>(&g, tag, seed, shape, TOL_F32, algo, &["f64"]);
-            let w64 = check_case_with::<f64>(&g, tag, seed, shape, TOL_F64, algo, &[])[0];
-            eprintln!(
-                "winograd {tag} {algo:?}: f32 vs torch f32 {:.3e}, vs torch f64 {:.3e} \
-                 (direct f32 {direct:.3e}), f64 vs torch f64 {w64:.3e}",
-                w[0], w[1]
-            );
-            assert!(
-                w[1] <= WINOGRAD_F32_VS_F64 * direct,
-                "{tag} {algo:?}: f32 error against torch f64 {:.3e} > \
-                 {WINOGRAD_F32_VS_F64} x the direct forward's {direct:.3e}",
-                w[1]
-            );
-        }
-    }
+fn resnet18_div8_direct_and_winograd() {
+    check_case("r18_div8", 5, &[1, 6, 64, 96], &SINGLE_MODES);
 }
 
 /// Largest accepted ratio of the Winograd f32 error to the direct f32
