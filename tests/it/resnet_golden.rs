@@ -206,7 +206,7 @@ fn compare<T: Real>(
 
 /// The single Winograd modes run on the three smaller cases (ResNet-50 at
 /// 200x300 among them); at 240x320 the per-layer `Winograd` mixes both
-/// (F(4x4) on layer1/2, F(2x2) on layer3/4). 640x640, the slowest case,
+/// (F(4x4) on layer1/2, F(2x2) on layer3, direct on layer4's 20 tiles). 640x640, the slowest case,
 /// is checked direct only; its Winograd errors were measured once (1.3e-6
 /// direct, 1.3e-6 F(2x2), 9.5e-7 F(4x4); docs/performance.md).
 const SINGLE_MODES: [Conv3x3; 2] = [Conv3x3::Winograd2, Conv3x3::Winograd4];

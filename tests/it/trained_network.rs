@@ -195,8 +195,9 @@ fn run_trained_on_a_heldout_image_is_the_eval_run() {
     // point a little (measured with the committed weights on this image,
     // whose focal length and depth the refiner walks down from the coarse
     // network's +15 % and +17 %: e_t 0.0319 direct, 0.0240 winograd2,
-    // 0.0340 winograd4, 0.0511 winograd; e_f 0.0355, 0.0292, 0.0386,
-    // 0.0609: the end points are within 3 % of each other, along the
+    // 0.0340 winograd4, 0.0122 winograd; e_f 0.0355, 0.0292, 0.0386,
+    // 0.0153 (winograd: 0.0511 and 0.0609 while it took F(2x2) on layer4
+    // too): the end points are within 3 % of each other, along the
     // focal/depth ambiguity; 2-2.5 % with the two sets of weights before);
     // it stays within 0.03 + 10 % of the direct errors (0.02 + 10 % until
     // the weights of 2026-12-21, evening, whose end points were within

@@ -39,7 +39,9 @@ pub enum Conv3x3 {
     /// Winograd chosen per layer from its output size (shape only):
     /// `F(4x4, 3x3)` when the output has at least [`WINOGRAD4_MIN_SIDE`]
     /// rows and columns, else `F(2x2, 3x3)` (few 4x4 tiles make small
-    /// GEMMs and, on a side that is not a multiple of 4, padded tiles).
+    /// GEMMs and, on a side that is not a multiple of 4, padded tiles),
+    /// unless that makes fewer than [`WINOGRAD_MIN_TILES`] tiles: then the
+    /// direct convolution.
     Winograd,
 }
 
@@ -48,6 +50,16 @@ pub enum Conv3x3 {
 /// output `F(4x4)` takes twice as long as `F(2x2)`, on 15 x 20 they are
 /// level, from 20 x 20 up `F(4x4)` is as fast or faster.
 pub const WINOGRAD4_MIN_SIDE: usize = 16;
+
+/// Least number of `F(2x2)` tiles for which [`Conv3x3::Winograd`] takes a
+/// Winograd path at all. Each transformed weight is used once per tile,
+/// against once per output pixel by the direct convolution, so with few
+/// tiles the layer streams more weight bytes (16 / 9 as many for
+/// `F(2x2)`) with a quarter of the reuse. Measured (docs/performance.md):
+/// ResNet-50's layer4 at 240x320 (8 x 10, 20 tiles) takes 23-26 ms in
+/// `F(2x2)` against 11 ms direct on a 2-core Xeon (AVX-512) VM, where its
+/// weights do not stay in cache; 8.3 against 10.4 ms on a 2-core EPYC.
+pub const WINOGRAD_MIN_TILES: usize = 64;
 
 impl Conv3x3 {
     /// Parse `direct`, `winograd2`, `winograd4` or `winograd`.
@@ -69,6 +81,7 @@ impl Conv3x3 {
             Conv3x3::Winograd2 => Some(2),
             Conv3x3::Winograd4 => Some(4),
             Conv3x3::Winograd if ho.min(wo) >= WINOGRAD4_MIN_SIDE => Some(4),
+            Conv3x3::Winograd if ho.div_ceil(2) * wo.div_ceil(2) < WINOGRAD_MIN_TILES => None,
             Conv3x3::Winograd => Some(2),
         }
     }
@@ -493,6 +506,31 @@ impl<T: Real> Plan<'_, T> {
 mod tests {
     use super::super::conv::ConvBn;
     use super::*;
+
+    /// The per-layer choice of `Winograd` on ResNet-50's 3x3 outputs at
+    /// 240x320 (60x80, 30x40, 15x20, 8x10), 200x300 (50x75, 25x38, 13x19,
+    /// 7x10) and 640x640 (160, 80, 40, 20).
+    #[test]
+    fn per_layer_choice_of_winograd() {
+        let t = |h, w| Conv3x3::Winograd.tile(h, w);
+        assert_eq!(
+            [t(60, 80), t(30, 40), t(15, 20), t(8, 10)],
+            [Some(4), Some(4), Some(2), None]
+        );
+        assert_eq!(
+            [t(50, 75), t(25, 38), t(13, 19), t(7, 10)],
+            [Some(4), Some(4), Some(2), None]
+        );
+        assert_eq!([t(160, 160), t(80, 80), t(40, 40), t(20, 20)], [Some(4); 4]);
+        // The boundary: 64 F(2x2) tiles.
+        assert_eq!(
+            [t(16, 15), t(15, 15), t(13, 20), t(14, 18)],
+            [Some(2), Some(2), Some(2), None]
+        );
+        assert_eq!(Conv3x3::Winograd2.tile(8, 10), Some(2));
+        assert_eq!(Conv3x3::Winograd4.tile(8, 10), Some(4));
+        assert_eq!(Conv3x3::Direct.tile(60, 80), None);
+    }
 
     /// Winograd against the direct convolution in f64, at sizes that are
     /// and are not multiples of the tile, with and without the residual
