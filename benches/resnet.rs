@@ -6,7 +6,9 @@
 //!
 //! Run: `cargo bench --bench resnet -- --sample-size 10`; only the
 //! per-layer tables: `FOCALPOSE_PROFILE_ONLY=1 cargo bench --profile release
-//! --bench resnet` (`FOCALPOSE_PROFILE_SPLIT=1`: per stage). Also:
+//! --bench resnet` (`FOCALPOSE_PROFILE_SPLIT=1`: per stage;
+//! `FOCALPOSE_PROFILE_SHAPE=HxW`: f32 at that size, 1 and 2 threads,
+//! instead of the 240x320 tables). Also:
 //! `FOCALPOSE_CONV3X3=winograd2|winograd4|winograd` (the opt-in 3x3 algorithm),
 //! `FOCALPOSE_GEMM_SHAPES=1` (faer alone on the network's GEMM shapes,
 //! more as `GEMM_EXTRA="m,n,k;m,n,k"`), `FOCALPOSE_FORWARD_HASH=1` (a hash of
@@ -171,6 +173,16 @@ fn bench(c: &mut Criterion) {
     }
     // `FOCALPOSE_PROFILE_ONLY=1`: only the per-layer tables (quick).
     if std::env::var_os("FOCALPOSE_PROFILE_ONLY").is_some() {
+        if let Ok(shape) = std::env::var("FOCALPOSE_PROFILE_SHAPE") {
+            let (h, w) = shape
+                .split_once('x')
+                .and_then(|(h, w)| Some((h.parse().ok()?, w.parse().ok()?)))
+                .expect("FOCALPOSE_PROFILE_SHAPE is HxW, e.g. 640x640");
+            let x = generate_input(1, "bench", &[1, 6, h, w]);
+            print_profile(&n32, &x, &format!("f32 {h}x{w}"), 1);
+            print_profile(&n32, &x, &format!("f32 {h}x{w}"), 2);
+            return;
+        }
         let x = generate_input(1, "bench", &[1, 6, 240, 320]);
         print_profile(&n32, &x, "f32 240x320", 1);
         print_profile(&n32, &x, "f32 240x320", 2);

@@ -43,8 +43,8 @@ pub struct ForwardArgs {
     /// How the 3x3 / stride 1 convolutions are computed: `direct` (the
     /// reference, whose bits the goldens hold), `winograd2` (Winograd
     /// F(2x2, 3x3)), `winograd4` (F(4x4, 3x3)) or `winograd` (per layer:
-    /// F(4x4) on outputs of at least 16 x 16, else F(2x2), direct where
-    /// that makes fewer than 64 tiles); the Winograd
+    /// F(4x4) on outputs of at least 16 x 16 with at least 64 of its tiles,
+    /// else F(2x2) with at least 64 tiles, else direct); the Winograd
     /// modes are faster and round differently (docs/performance.md gives
     /// their error).
     #[arg(long, value_enum, default_value = "direct")]

@@ -52,9 +52,9 @@ pub enum Conv3x3Arg {
     Winograd2,
     /// Winograd F(4x4, 3x3): rounds differently.
     Winograd4,
-    /// Winograd per layer: F(4x4) on outputs of at least 16 x 16, else
-    /// F(2x2), direct where that makes fewer than 64 tiles (the fastest of
-    /// the three on ResNet-50).
+    /// Winograd per layer: F(4x4) on outputs of at least 16 x 16 with at
+    /// least 64 of its tiles, else F(2x2) with at least 64 tiles, else
+    /// direct (the fastest of the three on ResNet-50).
     Winograd,
 }
 

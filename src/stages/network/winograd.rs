@@ -38,27 +38,32 @@ pub enum Conv3x3 {
     Winograd4,
     /// Winograd chosen per layer from its output size (shape only):
     /// `F(4x4, 3x3)` when the output has at least [`WINOGRAD4_MIN_SIDE`]
-    /// rows and columns, else `F(2x2, 3x3)` (few 4x4 tiles make small
-    /// GEMMs and, on a side that is not a multiple of 4, padded tiles),
-    /// unless that makes fewer than [`WINOGRAD_MIN_TILES`] tiles: then the
-    /// direct convolution.
+    /// rows and columns and at least [`WINOGRAD_MIN_TILES`] 4x4 tiles,
+    /// else `F(2x2, 3x3)` (few 4x4 tiles make small GEMMs and, on a side
+    /// that is not a multiple of 4, padded tiles) when that makes at least
+    /// [`WINOGRAD_MIN_TILES`] tiles, else the direct convolution.
     Winograd,
 }
 
 /// Least output side for which [`Conv3x3::Winograd`] takes `F(4x4, 3x3)`.
 /// Measured per layer (docs/performance.md): on ResNet-50's 8 x 10 layer4
 /// output `F(4x4)` takes twice as long as `F(2x2)`, on 15 x 20 they are
-/// level, from 20 x 20 up `F(4x4)` is as fast or faster.
+/// level, from 20 x 20 up `F(4x4)` is as fast or faster on a 2-core EPYC
+/// (on a 2-core Xeon layer4's 20 x 20 takes twice as long in `F(4x4)`:
+/// [`WINOGRAD_MIN_TILES`] decides there).
 pub const WINOGRAD4_MIN_SIDE: usize = 16;
 
-/// Least number of `F(2x2)` tiles for which [`Conv3x3::Winograd`] takes a
-/// Winograd path at all. Each transformed weight is used once per tile,
+/// Least number of tiles for which [`Conv3x3::Winograd`] takes `F(4x4)`,
+/// and then `F(2x2)`. Each transformed weight is used once per tile,
 /// against once per output pixel by the direct convolution, so with few
-/// tiles the layer streams more weight bytes (16 / 9 as many for
-/// `F(2x2)`) with a quarter of the reuse. Measured (docs/performance.md):
-/// ResNet-50's layer4 at 240x320 (8 x 10, 20 tiles) takes 23-26 ms in
-/// `F(2x2)` against 11 ms direct on a 2-core Xeon (AVX-512) VM, where its
-/// weights do not stay in cache; 8.3 against 10.4 ms on a 2-core EPYC.
+/// tiles a layer streams more weight bytes (16 / 9 as many for `F(2x2)`,
+/// 36 / 9 for `F(4x4)`) with a quarter (a sixteenth) of the reuse.
+/// Measured (docs/performance.md), ResNet-50's layer4, 1 thread: at
+/// 240x320 (8 x 10, 20 `F(2x2)` tiles) 23-26 ms in `F(2x2)` against 11 ms
+/// direct on a 2-core Xeon (AVX-512) VM, where its weights do not stay in
+/// cache (8.3 against 10.4 ms on a 2-core EPYC); at 640x640 (20 x 20, 25
+/// `F(4x4)` tiles) 74-75 ms in `F(4x4)`, 36-39 in `F(2x2)`, 47 direct on
+/// the Xeon (26.4 and 25.9 in `F(4x4)` and `F(2x2)` on the EPYC).
 pub const WINOGRAD_MIN_TILES: usize = 64;
 
 impl Conv3x3 {
@@ -80,9 +85,14 @@ impl Conv3x3 {
             Conv3x3::Direct => None,
             Conv3x3::Winograd2 => Some(2),
             Conv3x3::Winograd4 => Some(4),
-            Conv3x3::Winograd if ho.min(wo) >= WINOGRAD4_MIN_SIDE => Some(4),
-            Conv3x3::Winograd if ho.div_ceil(2) * wo.div_ceil(2) < WINOGRAD_MIN_TILES => None,
-            Conv3x3::Winograd => Some(2),
+            Conv3x3::Winograd
+                if ho.min(wo) >= WINOGRAD4_MIN_SIDE
+                    && ho.div_ceil(4) * wo.div_ceil(4) >= WINOGRAD_MIN_TILES =>
+            {
+                Some(4)
+            }
+            Conv3x3::Winograd if ho.div_ceil(2) * wo.div_ceil(2) >= WINOGRAD_MIN_TILES => Some(2),
+            Conv3x3::Winograd => None,
         }
     }
 }
@@ -521,8 +531,15 @@ mod tests {
             [t(50, 75), t(25, 38), t(13, 19), t(7, 10)],
             [Some(4), Some(4), Some(2), None]
         );
-        assert_eq!([t(160, 160), t(80, 80), t(40, 40), t(20, 20)], [Some(4); 4]);
-        // The boundary: 64 F(2x2) tiles.
+        assert_eq!(
+            [t(160, 160), t(80, 80), t(40, 40), t(20, 20)],
+            [Some(4), Some(4), Some(4), Some(2)]
+        );
+        // The boundaries: 64 F(4x4) tiles, then 64 F(2x2) tiles.
+        assert_eq!(
+            [t(32, 32), t(29, 32), t(16, 64), t(16, 60)],
+            [Some(4), Some(4), Some(4), Some(2)]
+        );
         assert_eq!(
             [t(16, 15), t(15, 15), t(13, 20), t(14, 18)],
             [Some(2), Some(2), Some(2), None]
