@@ -54,33 +54,30 @@ fn cfg_for(tag: &str) -> ResNetConfig {
     }
 }
 
-/// The forward of `net` (in `algo`) on the case's input, compared with
-/// the torch golden of its own precision, then with those of `also` (f32
-/// against torch f64): the worst relative error against each.
-#[allow(clippy::too_many_arguments)]
+/// The forward of `net` (in `algo`) on `x`, compared with the torch golden
+/// of its own precision, then with those of `also` (f32 against torch
+/// f64): the worst relative error against each.
 fn check_net<T: Real>(
     g: &BTreeMap<String, AnyTensor>,
     tag: &str,
-    seed: u64,
-    shape: &[usize],
+    x: &Tensor<T>,
     tol: f64,
     net: &mut FocalPoseNet<T>,
     algo: Conv3x3,
     also: &[&str],
 ) -> Vec<f64> {
     net.set_conv3x3(algo);
-    let x: Tensor<T> = generate_input(seed, tag, shape).cast();
-    let out: ForwardOutput<T> = net.forward(&x, true).unwrap();
+    let out: ForwardOutput<T> = net.forward(x, true).unwrap();
     let own = if T::BYTES == 4 { "f32" } else { "f64" };
     std::iter::once(own)
         .chain(also.iter().copied())
-        .map(|dn| compare(g, tag, shape, tol, algo, own, dn, &out))
+        .map(|dn| compare(g, tag, x.shape(), tol, algo, own, dn, &out))
         .collect()
 }
 
 /// One golden case: the direct forward in f32 and f64 against torch, then
-/// each opt-in Winograd mode of `algos` on the same networks (weights
-/// generated once): f64 within the f64 tolerance; f32 within the f32
+/// each opt-in Winograd mode of `algos` on the same networks and inputs
+/// (generated once): f64 within the f64 tolerance; f32 within the f32
 /// tolerance of torch f32, and against torch f64 within
 /// WINOGRAD_F32_VS_F64 of the direct f32 forward's own error there
 /// (docs/performance.md has the measured values).
@@ -91,44 +88,26 @@ fn check_case(tag: &str, seed: u64, shape: &[usize], algos: &[Conv3x3]) {
     let mut n32 = FocalPoseNet::<f32>::from_state_dict(&cfg, &sd).unwrap();
     let mut n64 = FocalPoseNet::<f64>::from_state_dict(&cfg, &sd).unwrap();
     drop(sd);
-    let d32 = check_net(
-        &g,
-        tag,
-        seed,
-        shape,
-        TOL_F32,
-        &mut n32,
-        Conv3x3::Direct,
-        &["f64"],
-    );
-    let d64 = check_net(
-        &g,
-        tag,
-        seed,
-        shape,
-        TOL_F64,
-        &mut n64,
-        Conv3x3::Direct,
-        &[],
-    )[0];
-    eprintln!(
-        "{tag} direct: f32 vs torch f32 {:.3e}, vs torch f64 {:.3e}, f64 vs torch f64 {d64:.3e}",
-        d32[0], d32[1]
-    );
-    let direct = d32[1];
-    for &algo in algos {
-        let w = check_net(&g, tag, seed, shape, TOL_F32, &mut n32, algo, &["f64"]);
-        let w64 = check_net(&g, tag, seed, shape, TOL_F64, &mut n64, algo, &[])[0];
+    let x32 = generate_input(seed, tag, shape);
+    let x64: Tensor<f64> = x32.cast();
+    // (f32 vs torch f32, f32 vs torch f64, f64 vs torch f64) for `algo`.
+    let mut errors = |algo| {
+        let e32 = check_net(&g, tag, &x32, TOL_F32, &mut n32, algo, &["f64"]);
+        let e64 = check_net(&g, tag, &x64, TOL_F64, &mut n64, algo, &[])[0];
         eprintln!(
-            "winograd {tag} {algo:?}: f32 vs torch f32 {:.3e}, vs torch f64 {:.3e} \
-             (direct f32 {direct:.3e}), f64 vs torch f64 {w64:.3e}",
-            w[0], w[1]
+            "{tag} {algo:?}: f32 vs torch f32 {:.3e}, vs torch f64 {:.3e}, \
+             f64 vs torch f64 {e64:.3e}",
+            e32[0], e32[1]
         );
+        e32[1]
+    };
+    let direct = errors(Conv3x3::Direct);
+    for &algo in algos {
+        let w = errors(algo);
         assert!(
-            w[1] <= WINOGRAD_F32_VS_F64 * direct,
-            "{tag} {algo:?}: f32 error against torch f64 {:.3e} > \
-             {WINOGRAD_F32_VS_F64} x the direct forward's {direct:.3e}",
-            w[1]
+            w <= WINOGRAD_F32_VS_F64 * direct,
+            "{tag} {algo:?}: f32 error against torch f64 {w:.3e} > \
+             {WINOGRAD_F32_VS_F64} x the direct forward's {direct:.3e}"
         );
     }
 }
@@ -206,9 +185,10 @@ fn compare<T: Real>(
 
 /// The single Winograd modes run on the three smaller cases (ResNet-50 at
 /// 200x300 among them); at 240x320 the per-layer `Winograd` mixes both
-/// (F(4x4) on layer1/2, F(2x2) on layer3, direct on layer4's 20 tiles). 640x640, the slowest case,
-/// is checked direct only; its Winograd errors were measured once (1.3e-6
-/// direct, 1.3e-6 F(2x2), 9.5e-7 F(4x4); docs/performance.md).
+/// (F(4x4) on layer1/2, F(2x2) on layer3, direct on layer4's 20 tiles).
+/// 640x640, the slowest case, is checked direct only; its Winograd errors
+/// were measured once (1.3e-6 direct, 1.3e-6 F(2x2), 9.5e-7 F(4x4);
+/// docs/performance.md).
 const SINGLE_MODES: [Conv3x3; 2] = [Conv3x3::Winograd2, Conv3x3::Winograd4];
 
 #[test]
