@@ -131,7 +131,13 @@ def proj_l1(Ka, Ta, Kb, Tb, points):
     return (ua - ub).abs().sum(-1).mean(-1) / 2
 
 
-def loss_fn(pose9, vf, g, points, cfg):
+def loss_fn(pose9, vf, g, points, cfg, overshoot=0.0):
+    """The paper's loss; with `overshoot` > 0 plus that weight times how far
+    the update carries the depth and the focal length past the truth
+    (`relu(-sign(e_in) e_out)` of the depth error in metres and of the log
+    focal error times the true depth, so both are in the units of the depth
+    term): an update that crosses the truth along the focal/depth direction
+    costs 1 + overshoot times one that stops short by as much."""
     pose9, vf = pose9.double(), vf.double()
     b = pose9.shape[0]
     pts = points.expand(b, -1, -1)
@@ -161,9 +167,15 @@ def loss_fn(pose9, vf, g, points, cfg):
     l_h = torch.where(err < 1, 0.5 * err * err, err - 0.5)
     l_dr = 0.5 * (proj_l1(K_gt, TCO_out, K_gt, TCO_gt, pts) + proj_l1(K_out, TCO_gt, K_gt, TCO_gt, pts))
     l_focal = BETA * l_h + l_dr
-    total = (l_pose + ALPHA * l_focal).mean()
+    # Past the truth: the output error on the other side of the input's.
+    ef_in = torch.log(K_in[:, 0, 0]) - torch.log(K_gt[:, 0, 0])
+    ef_out = torch.log(K_out[:, 0, 0]) - torch.log(K_gt[:, 0, 0])
+    ez_out = TCO_out[:, 2, 3] - z_gt
+    l_over = (torch.relu(-torch.sign(z_in - z_gt) * ez_out)
+              + torch.relu(-torch.sign(ef_in) * ef_out) * z_gt)
+    total = (l_pose + ALPHA * l_focal + overshoot * l_over).mean()
     parts = dict(rot=l_rot.mean().item(), xy=l_xy.mean().item(), z=l_z.mean().item(),
-                 f=err.mean().item(), dr=l_dr.mean().item())
+                 f=err.mean().item(), dr=l_dr.mean().item(), over=l_over.mean().item())
     return total, parts
 
 
@@ -193,6 +205,9 @@ def main():
     ap.add_argument("--snapshot-every", type=int, default=0,
                     help="also write the weights every N steps as OUT/snapshot_STEP.safetensors "
                     "(eval-mode BatchNorm statistics), for average.py; 0: none")
+    ap.add_argument("--overshoot", type=float, default=0.0,
+                    help="weight of the overshoot term (see loss_fn): updates that carry the depth or "
+                    "the focal length past the truth cost that much more; 0 (default): the paper's loss")
     ap.add_argument("--resume", action="store_true")
     ap.add_argument("--init", help="start from these weights (a safetensors file train.py or export.py "
                     "wrote: parameters and BatchNorm statistics) with a fresh optimizer and schedule; "
@@ -238,7 +253,7 @@ def main():
         for gr in opt.param_groups:
             gr["lr"] = lr_at(step, a.steps, a.lr, schedule=a.schedule)
         pose9, vf = model(x)
-        loss, parts = loss_fn(pose9, vf, g, data.points, cfg)
+        loss, parts = loss_fn(pose9, vf, g, data.points, cfg, a.overshoot)
         opt.zero_grad()
         loss.backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), 5.0)
@@ -247,6 +262,7 @@ def main():
         if step % 25 == 0 or step == 1:
             line = (f"step {step} epoch {epoch} loss {loss.item():.5f} rot {parts['rot']:.4f} "
                     f"xy {parts['xy']:.4f} z {parts['z']:.4f} |dlnf| {parts['f']:.4f} dr {parts['dr']:.2f} "
+                    f"over {parts['over']:.4f} "
                     f"lr {lr_at(step - 1, a.steps, a.lr, schedule=a.schedule):.2e} t {time.time() - t0:.0f}s")
             print(line, flush=True)
             log.write(line + "\n")

@@ -194,10 +194,12 @@ fn run_trained_on_a_heldout_image_is_the_eval_run() {
     // iterations of a loop that wanders near its solution, moves the end
     // point a little (measured with the committed weights on this image,
     // whose focal length and depth the refiner walks down from the coarse
-    // network's +15 % and +17 %: e_t 0.0319 direct, 0.0240 winograd2,
-    // 0.0340 winograd4, 0.0122 winograd; e_f 0.0355, 0.0292, 0.0386,
-    // 0.0153 (winograd: 0.0511 and 0.0609 while it took F(2x2) on layer4
-    // too): the end points are within 3 % of each other, along the
+    // network's +15 % and +17 %: e_t 0.0217 direct, 0.0276 winograd2,
+    // 0.0256 winograd4, 0.0183 winograd; e_f 0.0297, 0.0377, 0.0361,
+    // 0.0251; with the refiner before 2026-12-21 (fourth session) e_t
+    // 0.0319, 0.0240, 0.0340, 0.0122 and e_f 0.0355, 0.0292, 0.0386,
+    // 0.0153, and 0.0511 / 0.0609 in `winograd` while it took F(2x2) on
+    // layer4 too): the end points are within 3 % of each other, along the
     // focal/depth ambiguity; 2-2.5 % with the two sets of weights before);
     // it stays within 0.03 + 10 % of the direct errors (0.02 + 10 % until
     // the weights of 2026-12-21, evening, whose end points were within
