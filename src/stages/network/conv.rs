@@ -36,13 +36,13 @@ pub const IM2COL_LIMIT: usize = 1 << 18;
 
 /// Minimum number of output columns (pixels) per im2col chunk; a chunk
 /// holds at most `max(IM2COL_LIMIT, kk * (IM2COL_MIN_COLS + wo))` elements.
-pub const IM2COL_MIN_COLS: usize = 512;
+pub const IM2COL_MIN_COLS: usize = 256;
 
 /// BatchNorm epsilon (PyTorch default).
 pub const BN_EPS: f64 = 1e-5;
 
 /// Output columns per tile of a 1x1 convolution run as independent tasks.
-pub const TILE_COLS: usize = 1024;
+pub const TILE_COLS: usize = 512;
 
 /// Minimum number of tiles for the task-parallel path; below it one GEMM
 /// uses faer's own (output-block) parallelism.
