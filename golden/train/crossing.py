@@ -39,9 +39,7 @@ def signed_errors(binary, root, extra, jobs):
     """N x 2 x iterations: ln f/f* and ln z/z* after every iteration."""
     with open(os.path.join(root, "pix3d.json")) as fh:
         anns = json.load(fh)
-    tmp = tempfile.mkdtemp(prefix="crossing-")
-
-    def one(i):
+    def one(i, tmp):
         a = anns[i]
         w = a["img_size"][0]
         f = a["focal_length"] / 32.0 * w  # Pix3D: mm on a 32 mm sensor width
@@ -59,10 +57,8 @@ def signed_errors(binary, root, extra, jobs):
         lz = [np.log(d[k + "/TCO_out"][2][3] / a["trans_mat"][2]) for k in its]
         return lf, lz
 
-    with ThreadPoolExecutor(jobs) as ex:
-        out = np.array(list(ex.map(one, range(len(anns)))))
-    os.rmdir(tmp)
-    return out
+    with tempfile.TemporaryDirectory(prefix="crossing-") as tmp, ThreadPoolExecutor(jobs) as ex:
+        return np.array(list(ex.map(lambda i: one(i, tmp), range(len(anns)))))
 
 
 def main():
