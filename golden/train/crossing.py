@@ -25,14 +25,15 @@ import argparse
 import json
 import os
 import subprocess
+import sys
 import tempfile
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 from safetensors.numpy import load_file
 
-HERE = os.path.dirname(os.path.abspath(__file__))
-MESH = os.path.join(HERE, "..", "meshes", "toy_chair", "chair.obj")
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from shrinkage import run_trained  # noqa: E402
 
 
 def signed_errors(binary, root, extra, jobs):
@@ -41,14 +42,10 @@ def signed_errors(binary, root, extra, jobs):
         anns = json.load(fh)
     def one(i, tmp):
         a = anns[i]
-        w = a["img_size"][0]
-        f = a["focal_length"] / 32.0 * w  # Pix3D: mm on a 32 mm sensor width
-        cx, cy = a["img_size"][0] / 2, a["img_size"][1] / 2
+        f, cmd = run_trained(binary, root, a)
         dump = os.path.join(tmp, f"{i}.safetensors")
-        cmd = [binary, "run", "--image", os.path.join(root, a["img"]), "--mesh", MESH,
-               "--box", ",".join(str(v) for v in a["bbox"]), "--K", f"{f},{f},{cx},{cy}",
-               "--trained", "--dump", dump, "--dump-level", "geometry"] + extra
-        subprocess.run(cmd, capture_output=True, check=True,
+        subprocess.run(cmd + ["--dump", dump, "--dump-level", "geometry"] + extra,
+                       capture_output=True, check=True,
                        env=dict(os.environ, RAYON_NUM_THREADS="1"))
         d = load_file(dump)
         os.remove(dump)

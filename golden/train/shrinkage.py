@@ -23,18 +23,25 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 MESH = os.path.join(HERE, "..", "meshes", "toy_chair", "chair.obj")
 
 
+def run_trained(binary, root, a):
+    """The true focal length (px) of annotation `a` of a Pix3D-format
+    dataset at `root`, and the `focalpose run --trained` command for it
+    (the annotated box, the true K); callers append their options."""
+    w = a["img_size"][0]
+    f = a["focal_length"] / 32.0 * w  # Pix3D: mm on a 32 mm sensor width
+    cx, cy = a["img_size"][0] / 2, a["img_size"][1] / 2
+    cmd = [binary, "run", "--image", os.path.join(root, a["img"]), "--mesh", MESH,
+           "--box", ",".join(str(v) for v in a["bbox"]), "--K", f"{f},{f},{cx},{cy}", "--trained"]
+    return f, cmd
+
+
 def signed_errors(binary, root, extra):
     with open(os.path.join(root, "pix3d.json")) as fh:
         anns = json.load(fh)
     rows = []
     for a in anns:
-        w = a["img_size"][0]
-        f = a["focal_length"] / 32.0 * w  # Pix3D: mm on a 32 mm sensor width
-        cx, cy = a["img_size"][0] / 2, a["img_size"][1] / 2
-        cmd = [binary, "run", "--image", os.path.join(root, a["img"]), "--mesh", MESH,
-               "--box", ",".join(str(v) for v in a["bbox"]), "--K", f"{f},{f},{cx},{cy}",
-               "--trained", "--json"] + extra
-        out = subprocess.run(cmd, capture_output=True, text=True, check=True)
+        f, cmd = run_trained(binary, root, a)
+        out = subprocess.run(cmd + ["--json"] + extra, capture_output=True, text=True, check=True)
         j = json.loads(out.stdout)
         z = a["trans_mat"][2]
         rows.append((np.log(j["K"][0][0] / f), np.log(j["TCO"][2][3] / z), z))

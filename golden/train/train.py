@@ -163,13 +163,13 @@ def loss_fn(pose9, vf, g, points, cfg, overshoot=0.0):
     T_z[:, 2, 3] = v[:, 2] * z_in
     l_rot, l_xy, l_z = dist_l1(T_rot, TCO_gt, pts), dist_l1(T_xy, TCO_gt, pts), dist_l1(T_z, TCO_gt, pts)
     l_pose = (l_rot + l_xy) + l_z
-    err = (torch.log(K_out[:, 0, 0]) - torch.log(K_gt[:, 0, 0])).abs()
+    ef_out = torch.log(K_out[:, 0, 0]) - torch.log(K_gt[:, 0, 0])
+    err = ef_out.abs()
     l_h = torch.where(err < 1, 0.5 * err * err, err - 0.5)
     l_dr = 0.5 * (proj_l1(K_gt, TCO_out, K_gt, TCO_gt, pts) + proj_l1(K_out, TCO_gt, K_gt, TCO_gt, pts))
     l_focal = BETA * l_h + l_dr
     # Past the truth: the output error on the other side of the input's.
     ef_in = torch.log(K_in[:, 0, 0]) - torch.log(K_gt[:, 0, 0])
-    ef_out = torch.log(K_out[:, 0, 0]) - torch.log(K_gt[:, 0, 0])
     ez_out = TCO_out[:, 2, 3] - z_gt
     l_over = (torch.relu(-torch.sign(z_in - z_gt) * ez_out)
               + torch.relu(-torch.sign(ef_in) * ef_out) * z_gt)
