@@ -194,9 +194,11 @@ fn run_trained_on_a_heldout_image_is_the_eval_run() {
     // iterations of a loop that wanders near its solution, moves the end
     // point a little (measured with the committed weights on this image,
     // whose focal length and depth the refiner walks down from the coarse
-    // network's +15 % and +17 %: e_t 0.0038 direct, 0.0014 winograd2,
-    // 0.0010 winograd4, 0.0039 winograd; e_f 0.0098, 0.0060, 0.0040,
-    // 0.0037; with the refiner of 01c678a e_t 0.0217, 0.0276, 0.0256,
+    // network's +15 % and +17 %: e_t 0.0237 direct, 0.0172 winograd2,
+    // 0.0131 winograd4, 0.0213 winograd; e_f 0.0288, 0.0218, 0.0193,
+    // 0.0249; with the refiner of 9e2fa2f e_t 0.0038, 0.0014, 0.0010,
+    // 0.0039 and e_f 0.0098, 0.0060, 0.0040, 0.0037; with that of 01c678a
+    // e_t 0.0217, 0.0276, 0.0256,
     // 0.0183 and e_f 0.0297, 0.0377, 0.0361, 0.0251; with the refiner
     // before 2026-12-21 (fourth session) e_t
     // 0.0319, 0.0240, 0.0340, 0.0122 and e_f 0.0355, 0.0292, 0.0386,
