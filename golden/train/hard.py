@@ -18,7 +18,7 @@ import os
 
 import numpy as np
 from safetensors import safe_open
-from safetensors.numpy import load_file, save_file
+from safetensors.numpy import save_file
 
 
 def rotation_error_deg(T_in, T_gt):
@@ -44,11 +44,11 @@ def main():
     for f in files:
         with safe_open(f, "np") as h:
             m = h.metadata()
+            p = {k: h.get_tensor(k) for k in h.keys()}
         if meta is None:
             meta = m
         elif json.loads(m["focalpose"])["config"] != json.loads(meta["focalpose"])["config"]:
             raise SystemExit(f"{f}: another loop configuration than {files[0]}")
-        p = load_file(f)
         sel = rotation_error_deg(p["TCO_in"], p["TCO_gt"]) >= a.min_deg
         total += len(sel)
         for k, v in p.items():

@@ -192,20 +192,21 @@ fn run_trained_on_a_heldout_image_is_the_eval_run() {
     );
     // The opt-in Winograd convolutions: their rounding, carried through 16
     // iterations of a loop that wanders near its solution, moves the end
-    // point a little (measured with the committed weights on this image,
-    // whose focal length and depth the refiner walks down from the coarse
-    // network's +15 % and +17 %: e_t 0.0237 direct, 0.0172 winograd2,
-    // 0.0131 winograd4, 0.0213 winograd; e_f 0.0288, 0.0218, 0.0193,
-    // 0.0249; with the refiner of 9e2fa2f e_t 0.0038, 0.0014, 0.0010,
-    // 0.0039 and e_f 0.0098, 0.0060, 0.0040, 0.0037; with that of 01c678a
-    // e_t 0.0217, 0.0276, 0.0256,
-    // 0.0183 and e_f 0.0297, 0.0377, 0.0361, 0.0251; with the refiner
-    // before 2026-12-21 (fourth session) e_t
-    // 0.0319, 0.0240, 0.0340, 0.0122 and e_f 0.0355, 0.0292, 0.0386,
-    // 0.0153, and 0.0511 / 0.0609 in `winograd` while it took F(2x2) on
-    // layer4 too): the end points are within 3 % of each other, along the
-    // focal/depth ambiguity; 2-2.5 % with the two sets of weights before);
-    // it stays within 0.03 + 10 % of the direct errors (0.02 + 10 % until
+    // point a little. Measured on this image, whose focal length and depth
+    // the refiner walks down from the coarse network's +15 % and +17 %, as
+    // e_t and e_f for direct, winograd2, winograd4 and winograd:
+    // - committed weights: e_t 0.0237, 0.0172, 0.0131, 0.0213;
+    //   e_f 0.0288, 0.0218, 0.0193, 0.0249;
+    // - refiner of 9e2fa2f: e_t 0.0038, 0.0014, 0.0010, 0.0039;
+    //   e_f 0.0098, 0.0060, 0.0040, 0.0037;
+    // - refiner of 01c678a: e_t 0.0217, 0.0276, 0.0256, 0.0183;
+    //   e_f 0.0297, 0.0377, 0.0361, 0.0251;
+    // - refiner before 2026-12-21 (fourth session): e_t 0.0319, 0.0240,
+    //   0.0340, 0.0122; e_f 0.0355, 0.0292, 0.0386, 0.0153 (and 0.0511 /
+    //   0.0609 in `winograd` while it took F(2x2) on layer4 too).
+    // The end points are within 3 % of each other, along the focal/depth
+    // ambiguity (2-2.5 % with the two sets of weights before those). The
+    // check: within 0.03 + 10 % of the direct errors (0.02 + 10 % until
     // the weights of 2026-12-21, evening, whose end points were within
     // 1.8 %).
     for algo in ["winograd2", "winograd4", "winograd"] {
