@@ -131,13 +131,18 @@ def proj_l1(Ka, Ta, Kb, Tb, points):
     return (ua - ub).abs().sum(-1).mean(-1) / 2
 
 
-def loss_fn(pose9, vf, g, points, cfg, overshoot=0.0):
+def loss_fn(pose9, vf, g, points, cfg, overshoot=0.0, rotation_guard=0.0):
     """The paper's loss; with `overshoot` > 0 plus that weight times how far
     the update carries the depth and the focal length past the truth
     (`relu(-sign(e_in) e_out)` of the depth error in metres and of the log
     focal error times the true depth, so both are in the units of the depth
     term): an update that crosses the truth along the focal/depth direction
-    costs 1 + overshoot times one that stops short by as much."""
+    costs 1 + overshoot times one that stops short by as much. With
+    `rotation_guard` > 0 plus that weight times how much farther from the
+    truth the rotation update leaves the rotation than it found it
+    (`relu(d_out - d_in)`, both the rotation term's point distance with the
+    true translation): a rotation update that makes the rotation worse
+    costs 1 + rotation_guard times as much per unit of distance."""
     pose9, vf = pose9.double(), vf.double()
     b = pose9.shape[0]
     pts = points.expand(b, -1, -1)
@@ -173,9 +178,14 @@ def loss_fn(pose9, vf, g, points, cfg, overshoot=0.0):
     ez_out = TCO_out[:, 2, 3] - z_gt
     l_over = (torch.relu(-torch.sign(z_in - z_gt) * ez_out)
               + torch.relu(-torch.sign(ef_in) * ef_out) * z_gt)
-    total = (l_pose + ALPHA * l_focal + overshoot * l_over).mean()
+    # Farther from the true rotation than the input.
+    T_rot_in = TCO_gt.clone()
+    T_rot_in[:, :3, :3] = TCO_in[:, :3, :3]
+    l_guard = torch.relu(l_rot - dist_l1(T_rot_in, TCO_gt, pts))
+    total = (l_pose + ALPHA * l_focal + overshoot * l_over + rotation_guard * l_guard).mean()
     parts = dict(rot=l_rot.mean().item(), xy=l_xy.mean().item(), z=l_z.mean().item(),
-                 f=err.mean().item(), dr=l_dr.mean().item(), over=l_over.mean().item())
+                 f=err.mean().item(), dr=l_dr.mean().item(), over=l_over.mean().item(),
+                 guard=l_guard.mean().item())
     return total, parts
 
 
@@ -208,6 +218,10 @@ def main():
     ap.add_argument("--overshoot", type=float, default=0.0,
                     help="weight of the overshoot term (see loss_fn): updates that carry the depth or "
                     "the focal length past the truth cost that much more; 0 (default): the paper's loss")
+    ap.add_argument("--rotation-guard", type=float, default=0.0,
+                    help="weight of the rotation guard term (see loss_fn): rotation updates that leave the "
+                    "rotation farther from the truth than the input cost that much more; 0 (default): the "
+                    "paper's loss")
     ap.add_argument("--resume", action="store_true")
     ap.add_argument("--init", help="start from these weights (a safetensors file train.py or export.py "
                     "wrote: parameters and BatchNorm statistics) with a fresh optimizer and schedule; "
@@ -253,7 +267,7 @@ def main():
         for gr in opt.param_groups:
             gr["lr"] = lr_at(step, a.steps, a.lr, schedule=a.schedule)
         pose9, vf = model(x)
-        loss, parts = loss_fn(pose9, vf, g, data.points, cfg, a.overshoot)
+        loss, parts = loss_fn(pose9, vf, g, data.points, cfg, a.overshoot, a.rotation_guard)
         opt.zero_grad()
         loss.backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), 5.0)
@@ -262,7 +276,7 @@ def main():
         if step % 25 == 0 or step == 1:
             line = (f"step {step} epoch {epoch} loss {loss.item():.5f} rot {parts['rot']:.4f} "
                     f"xy {parts['xy']:.4f} z {parts['z']:.4f} |dlnf| {parts['f']:.4f} dr {parts['dr']:.2f} "
-                    f"over {parts['over']:.4f} "
+                    f"over {parts['over']:.4f} guard {parts['guard']:.4f} "
                     f"lr {lr_at(step - 1, a.steps, a.lr, schedule=a.schedule):.2e} t {time.time() - t0:.0f}s")
             print(line, flush=True)
             log.write(line + "\n")
