@@ -47,6 +47,7 @@ def main():
             p = {k: h.get_tensor(k) for k in h.keys()}
         if meta is None:
             meta = m
+            kept["points"] = [p["points"]]  # every shard has the same (as train.py reads them)
         elif json.loads(m["focalpose"])["config"] != json.loads(meta["focalpose"])["config"]:
             raise SystemExit(f"{f}: another loop configuration than {files[0]}")
         sel = rotation_error_deg(p["TCO_in"], p["TCO_gt"]) >= a.min_deg
@@ -54,7 +55,6 @@ def main():
         for k, v in p.items():
             if k != "points":
                 kept.setdefault(k, []).append(v[sel])
-        kept["points"] = [p["points"]]
     out = {k: np.concatenate(v) for k, v in kept.items()}
     n = len(out["input"])
     if n == 0:
