@@ -131,7 +131,7 @@ def proj_l1(Ka, Ta, Kb, Tb, points):
     return (ua - ub).abs().sum(-1).mean(-1) / 2
 
 
-def loss_fn(pose9, vf, g, points, cfg, overshoot=0.0, rotation_guard=0.0):
+def loss_fn(pose9, vf, g, points, cfg, overshoot=0.0, rotation_guard=0.0, focal_guard=0.0):
     """The paper's loss; with `overshoot` > 0 plus that weight times how far
     the update carries the depth and the focal length past the truth
     (`relu(-sign(e_in) e_out)` of the depth error in metres and of the log
@@ -142,7 +142,12 @@ def loss_fn(pose9, vf, g, points, cfg, overshoot=0.0, rotation_guard=0.0):
     truth the rotation update leaves the rotation than it found it
     (`relu(d_out - d_in)`, both the rotation term's point distance with the
     true translation): a rotation update that makes the rotation worse
-    costs 1 + rotation_guard times as much per unit of distance."""
+    costs 1 + rotation_guard times as much per unit of distance. With
+    `focal_guard` > 0 plus that weight times how much the focal update
+    increases the log focal error (`relu(|e_out| - |e_in|)`, times the true
+    depth like the overshoot term): a focal update that makes the focal
+    length worse costs that much more. At 0 each term is left out of the sum,
+    so the defaults are the paper's loss bit for bit."""
     pose9, vf = pose9.double(), vf.double()
     b = pose9.shape[0]
     pts = points.expand(b, -1, -1)
@@ -182,10 +187,15 @@ def loss_fn(pose9, vf, g, points, cfg, overshoot=0.0, rotation_guard=0.0):
     T_rot_in = TCO_gt.clone()
     T_rot_in[:, :3, :3] = TCO_in[:, :3, :3]
     l_guard = torch.relu(l_rot - dist_l1(T_rot_in, TCO_gt, pts))
-    total = (l_pose + ALPHA * l_focal + overshoot * l_over + rotation_guard * l_guard).mean()
+    # Farther from the true focal length than the input.
+    l_fguard = torch.relu(err - ef_in.abs()) * z_gt
+    terms = l_pose + ALPHA * l_focal + overshoot * l_over + rotation_guard * l_guard
+    if focal_guard > 0:
+        terms = terms + focal_guard * l_fguard
+    total = terms.mean()
     parts = dict(rot=l_rot.mean().item(), xy=l_xy.mean().item(), z=l_z.mean().item(),
                  f=err.mean().item(), dr=l_dr.mean().item(), over=l_over.mean().item(),
-                 guard=l_guard.mean().item())
+                 guard=l_guard.mean().item(), fguard=l_fguard.mean().item())
     return total, parts
 
 
@@ -221,6 +231,10 @@ def main():
     ap.add_argument("--rotation-guard", type=float, default=0.0,
                     help="weight of the rotation guard term (see loss_fn): rotation updates that leave the "
                     "rotation farther from the truth than the input cost that much more; 0 (default): the "
+                    "paper's loss")
+    ap.add_argument("--focal-guard", type=float, default=0.0,
+                    help="weight of the focal guard term (see loss_fn): focal updates that leave the focal "
+                    "length farther from the truth than the input cost that much more; 0 (default): the "
                     "paper's loss")
     ap.add_argument("--resume", action="store_true")
     ap.add_argument("--init", help="start from these weights (a safetensors file train.py or export.py "
@@ -267,7 +281,8 @@ def main():
         for gr in opt.param_groups:
             gr["lr"] = lr_at(step, a.steps, a.lr, schedule=a.schedule)
         pose9, vf = model(x)
-        loss, parts = loss_fn(pose9, vf, g, data.points, cfg, a.overshoot, a.rotation_guard)
+        loss, parts = loss_fn(pose9, vf, g, data.points, cfg, a.overshoot, a.rotation_guard,
+                              a.focal_guard)
         opt.zero_grad()
         loss.backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), 5.0)
@@ -276,7 +291,7 @@ def main():
         if step % 25 == 0 or step == 1:
             line = (f"step {step} epoch {epoch} loss {loss.item():.5f} rot {parts['rot']:.4f} "
                     f"xy {parts['xy']:.4f} z {parts['z']:.4f} |dlnf| {parts['f']:.4f} dr {parts['dr']:.2f} "
-                    f"over {parts['over']:.4f} guard {parts['guard']:.4f} "
+                    f"over {parts['over']:.4f} guard {parts['guard']:.4f} fguard {parts['fguard']:.4f} "
                     f"lr {lr_at(step - 1, a.steps, a.lr, schedule=a.schedule):.2e} t {time.time() - t0:.0f}s")
             print(line, flush=True)
             log.write(line + "\n")

@@ -195,7 +195,9 @@ fn run_trained_on_a_heldout_image_is_the_eval_run() {
     // point a little. Measured on this image, whose focal length and depth
     // the refiner walks down from the coarse network's +15 % and +17 %, as
     // e_t and e_f for direct, winograd2, winograd4 and winograd:
-    // - committed weights: e_t 0.0078, 0.0063, 0.0031, 0.0041;
+    // - committed weights: e_t 0.0191, 0.0148, 0.0166, 0.0135;
+    //   e_f 0.0157, 0.0120, 0.0114, 0.0123;
+    // - refiner of d2c2813: e_t 0.0078, 0.0063, 0.0031, 0.0041;
     //   e_f 0.0042, 0.0004, 0.0012, 0.0007;
     // - refiner of e2c5819: e_t 0.0073, 0.0047, 0.0014, 0.0073;
     //   e_f 0.0027, 0.0075, 0.0053, 0.0122;
