@@ -7,7 +7,9 @@
 //! - the embedded weights are the committed files, within the size budget,
 //!   with the layout and input size the code assumes;
 //! - `run --trained` on a held-out image gives the estimate `eval` scored
-//!   for it (ground truth from `golden/train/heldout.json`).
+//!   for it (ground truth from `golden/train/heldout.json`);
+//! - the committed evaluation meets the issue's bars: medians under them
+//!   and every mean falling at every iteration.
 
 use std::process::Command;
 
@@ -195,7 +197,9 @@ fn run_trained_on_a_heldout_image_is_the_eval_run() {
     // point a little. Measured on this image, whose focal length and depth
     // the refiner walks down from the coarse network's +15 % and +17 %, as
     // e_t and e_f for direct, winograd2, winograd4 and winograd:
-    // - committed weights: e_t 0.0191, 0.0148, 0.0166, 0.0135;
+    // - committed weights: e_t 0.0234, 0.0224, 0.0242, 0.0241;
+    //   e_f 0.0222, 0.0218, 0.0228, 0.0230;
+    // - refiner of a1227bb: e_t 0.0191, 0.0148, 0.0166, 0.0135;
     //   e_f 0.0157, 0.0120, 0.0114, 0.0123;
     // - refiner of d2c2813: e_t 0.0078, 0.0063, 0.0031, 0.0041;
     //   e_f 0.0042, 0.0004, 0.0012, 0.0007;
@@ -222,5 +226,80 @@ fn run_trained_on_a_heldout_image_is_the_eval_run() {
             (wt - e_t).abs() < 0.03 + 0.1 * e_t && (wf - e_f).abs() < 0.03 + 0.1 * e_f,
             "{algo}: e_t {wt}, e_f {wf} against direct {e_t}, {e_f}"
         );
+    }
+}
+
+/// Issue 16's bars, read off the committed 200-image evaluation (which the
+/// test above ties to a live run image for image): after the coarse step
+/// and 15 refiner iterations the median rotation error is at most 10
+/// degrees, the median relative focal error at most 8 % and the median
+/// translation error at most 10 % of the depth, and the mean of each of
+/// the three errors falls at every iteration (the paper's Fig. 7 curve).
+/// The per-iteration file's last iteration must be the errors file.
+#[test]
+fn committed_heldout_evaluation_meets_the_bars_and_its_mean_curve_falls() {
+    let dir = root().join("golden/train/heldout_eval");
+    let text = std::fs::read_to_string(dir.join("iterations.csv")).unwrap();
+    let mut lines = text.lines();
+    let head: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let col = |n: &str| head.iter().position(|h| *h == n).unwrap();
+    let (id, it, er, et, ef) = (
+        col("id"),
+        col("iteration"),
+        col("e_r"),
+        col("e_t"),
+        col("e_f"),
+    );
+    // per iteration (1 = coarse): per image [e_r deg, e_t, e_f], file order
+    let mut per: Vec<Vec<(String, [f64; 3])>> = vec![Vec::new(); 16];
+    for l in lines {
+        let v: Vec<&str> = l.split(',').collect();
+        let f = |i: usize| v[i].parse::<f64>().unwrap();
+        let k: usize = v[it].parse().unwrap();
+        assert!((1..=16).contains(&k), "iteration {k}");
+        per[k - 1].push((v[id].to_string(), [f(er).to_degrees(), f(et), f(ef)]));
+    }
+    let n = per[0].len();
+    assert!(n >= 200, "{n} images");
+    assert!(
+        per.iter().all(|p| p.len() == n),
+        "an image lacks an iteration"
+    );
+    let last = errors(&dir.join("errors.csv"));
+    assert_eq!(last.len(), n);
+    for ((gid, g), (id, e)) in last.iter().zip(&per[15]) {
+        assert_eq!(gid, id);
+        assert_eq!(g[0].to_degrees(), e[0], "{id}: e_r");
+        assert_eq!((g[1], g[2]), (e[1], e[2]), "{id}: e_t, e_f");
+    }
+    let median = |k: usize| {
+        let mut v: Vec<f64> = per[15].iter().map(|(_, e)| e[k]).collect();
+        v.sort_by(f64::total_cmp);
+        if n % 2 == 1 {
+            v[n / 2]
+        } else {
+            (v[n / 2 - 1] + v[n / 2]) / 2.0
+        }
+    };
+    let (mr, mt, mf) = (median(0), median(1), median(2));
+    eprintln!("medians after 16 iterations: e_R {mr:.3} deg, e_t {mt:.4}, e_f {mf:.4}");
+    assert!(mr <= 10.0, "median e_R {mr} deg");
+    assert!(mt <= 0.10, "median e_t {mt}");
+    assert!(mf <= 0.08, "median e_f {mf}");
+    for (k, name) in ["e_R", "e_t", "e_f"].iter().enumerate() {
+        let means: Vec<f64> = per
+            .iter()
+            .map(|p| p.iter().map(|(_, e)| e[k]).sum::<f64>() / n as f64)
+            .collect();
+        eprintln!("mean {name} per iteration: {means:.4?}");
+        for i in 1..16 {
+            assert!(
+                means[i] < means[i - 1],
+                "mean {name} rises at iteration {}: {} -> {}",
+                i + 1,
+                means[i - 1],
+                means[i]
+            );
+        }
     }
 }
