@@ -146,8 +146,9 @@ def loss_fn(pose9, vf, g, points, cfg, overshoot=0.0, rotation_guard=0.0, focal_
     `focal_guard` > 0 plus that weight times how much the focal update
     increases the log focal error (`relu(|e_out| - |e_in|)`, times the true
     depth like the overshoot term): a focal update that makes the focal
-    length worse costs that much more. At 0 each term is left out of the sum,
-    so the defaults are the paper's loss bit for bit."""
+    length worse costs that much more. At their defaults (0) the overshoot
+    and rotation guard terms add exact zeros and the focal guard is left
+    out of the sum, so the defaults are the paper's loss bit for bit."""
     pose9, vf = pose9.double(), vf.double()
     b = pose9.shape[0]
     pts = points.expand(b, -1, -1)
