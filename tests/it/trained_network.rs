@@ -20,19 +20,29 @@ fn tmp(name: &str) -> ScratchFile {
     Scratch::new(&format!("trained-{name}")).file("out")
 }
 
-/// `id -> (e_r, e_t, e_f, e_p)` of an `errors.csv`, in file order.
-fn errors(path: &std::path::Path) -> Vec<(String, [f64; 4])> {
+/// `(id, the named columns)` of each row of an eval CSV (`errors.csv`,
+/// `iterations.csv`), in file order.
+fn rows(path: &std::path::Path, names: &[&str]) -> Vec<(String, Vec<f64>)> {
     let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
     let mut lines = text.lines();
     let head: Vec<&str> = lines.next().unwrap().split(',').collect();
     let col = |n: &str| head.iter().position(|h| *h == n).unwrap();
-    let (id, er, et, ef, ep) = (col("id"), col("e_r"), col("e_t"), col("e_f"), col("e_p"));
+    let id = col("id");
+    let cols: Vec<usize> = names.iter().map(|n| col(n)).collect();
     lines
         .map(|l| {
             let v: Vec<&str> = l.split(',').collect();
-            let f = |i: usize| v[i].parse::<f64>().unwrap();
-            (v[id].to_string(), [f(er), f(et), f(ef), f(ep)])
+            let vals = cols.iter().map(|&i| v[i].parse::<f64>().unwrap()).collect();
+            (v[id].to_string(), vals)
         })
+        .collect()
+}
+
+/// `id -> (e_r, e_t, e_f, e_p)` of an `errors.csv`, in file order.
+fn errors(path: &std::path::Path) -> Vec<(String, [f64; 4])> {
+    rows(path, &["e_r", "e_t", "e_f", "e_p"])
+        .into_iter()
+        .map(|(id, v)| (id, [v[0], v[1], v[2], v[3]]))
         .collect()
 }
 
@@ -239,25 +249,19 @@ fn run_trained_on_a_heldout_image_is_the_eval_run() {
 #[test]
 fn committed_heldout_evaluation_meets_the_bars_and_its_mean_curve_falls() {
     let dir = root().join("golden/train/heldout_eval");
-    let text = std::fs::read_to_string(dir.join("iterations.csv")).unwrap();
-    let mut lines = text.lines();
-    let head: Vec<&str> = lines.next().unwrap().split(',').collect();
-    let col = |n: &str| head.iter().position(|h| *h == n).unwrap();
-    let (id, it, er, et, ef) = (
-        col("id"),
-        col("iteration"),
-        col("e_r"),
-        col("e_t"),
-        col("e_f"),
-    );
     // per iteration (1 = coarse): per image [e_r deg, e_t, e_f], file order
     let mut per: Vec<Vec<(String, [f64; 3])>> = vec![Vec::new(); 16];
-    for l in lines {
-        let v: Vec<&str> = l.split(',').collect();
-        let f = |i: usize| v[i].parse::<f64>().unwrap();
-        let k: usize = v[it].parse().unwrap();
-        assert!((1..=16).contains(&k), "iteration {k}");
-        per[k - 1].push((v[id].to_string(), [f(er).to_degrees(), f(et), f(ef)]));
+    for (id, v) in rows(
+        &dir.join("iterations.csv"),
+        &["iteration", "e_r", "e_t", "e_f"],
+    ) {
+        let k = v[0] as usize;
+        assert!(
+            (1..=16).contains(&k) && v[0] == k as f64,
+            "iteration {}",
+            v[0]
+        );
+        per[k - 1].push((id, [v[1].to_degrees(), v[2], v[3]]));
     }
     let n = per[0].len();
     assert!(n >= 200, "{n} images");
@@ -273,13 +277,8 @@ fn committed_heldout_evaluation_meets_the_bars_and_its_mean_curve_falls() {
         assert_eq!((g[1], g[2]), (e[1], e[2]), "{id}: e_t, e_f");
     }
     let median = |k: usize| {
-        let mut v: Vec<f64> = per[15].iter().map(|(_, e)| e[k]).collect();
-        v.sort_by(f64::total_cmp);
-        if n % 2 == 1 {
-            v[n / 2]
-        } else {
-            (v[n / 2 - 1] + v[n / 2]) / 2.0
-        }
+        let v: Vec<f64> = per[15].iter().map(|(_, e)| e[k]).collect();
+        focalpose::eval::metrics::median(&v).unwrap()
     };
     let (mr, mt, mf) = (median(0), median(1), median(2));
     eprintln!("medians after 16 iterations: e_R {mr:.3} deg, e_t {mt:.4}, e_f {mf:.4}");
