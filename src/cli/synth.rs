@@ -88,6 +88,17 @@ pub struct SynthArgs {
     /// along that direction.
     #[arg(long, requires = "from_trained_iterates")]
     pub mirror_focal_depth: bool,
+    /// With --from-trained-iterates: the loop's coarse network from this
+    /// safetensors file (the trained layout, e.g. a `golden/train/train.py`
+    /// round's weights) instead of the embedded one; needs
+    /// --iterates-refiner.
+    #[arg(long, value_name = "PATH", requires_all = ["from_trained_iterates", "iterates_refiner"])]
+    pub iterates_coarse: Option<PathBuf>,
+    /// With --from-trained-iterates: the loop's refiner network from this
+    /// safetensors file instead of the embedded one; needs
+    /// --iterates-coarse.
+    #[arg(long, value_name = "PATH", requires_all = ["from_trained_iterates", "iterates_coarse"])]
+    pub iterates_refiner: Option<PathBuf>,
     /// Scenes per shard file of --network-inputs.
     #[arg(long, default_value_t = 500, requires = "network_inputs",
           value_parser = clap::value_parser!(u64).range(1..))]
@@ -181,6 +192,17 @@ pub fn run(a: SynthArgs) -> Result<i32> {
             crate::synth::training::RefinerInit::TrainedIterates {
                 first: a.iterates_from as usize,
                 mirror: a.mirror_focal_depth,
+                weights: match (&a.iterates_coarse, &a.iterates_refiner) {
+                    (Some(coarse), Some(refiner)) => {
+                        crate::io::fs::check_input_file("--iterates-coarse", coarse)?;
+                        crate::io::fs::check_input_file("--iterates-refiner", refiner)?;
+                        crate::pipeline::trained::IterateWeights::Files {
+                            coarse: coarse.clone(),
+                            refiner: refiner.clone(),
+                        }
+                    }
+                    _ => crate::pipeline::trained::IterateWeights::Embedded,
+                },
             }
         } else {
             crate::synth::training::RefinerInit::Noise

@@ -50,25 +50,84 @@ pub fn layout() -> ResNetConfig {
 /// A shared network.
 pub type Net<T> = Arc<FocalPoseNet<T>>;
 
-/// The trained coarse and refiner networks.
+/// The trained coarse and refiner networks (the embedded weights).
 pub fn networks<T: Real>() -> Result<(Net<T>, Net<T>)> {
-    let cfg = layout();
-    let load = |bytes: &[u8], name: &str| -> Result<Net<T>> {
-        let sd = StateDict::from_bytes(bytes, name)?;
-        Ok(Arc::new(FocalPoseNet::from_state_dict(&cfg, &sd)?))
-    };
-    Ok((
-        load(COARSE, "embedded golden/train/weights/coarse.safetensors")?,
-        load(REFINER, "embedded golden/train/weights/refiner.safetensors")?,
-    ))
+    IterateWeights::Embedded.networks()
 }
 
 /// FNV-1a 64 of the embedded coarse then refiner weight bytes, in hex: names
 /// the weights a derived artefact (training inputs from their iterates)
 /// came from.
 pub fn weights_hash() -> String {
-    let mut all = Vec::with_capacity(COARSE.len() + REFINER.len());
-    all.extend_from_slice(COARSE);
-    all.extend_from_slice(REFINER);
+    weights_hash_of(COARSE, REFINER)
+}
+
+/// FNV-1a 64 of `coarse` then `refiner`, in hex.
+fn weights_hash_of(coarse: &[u8], refiner: &[u8]) -> String {
+    let mut all = Vec::with_capacity(coarse.len() + refiner.len());
+    all.extend_from_slice(coarse);
+    all.extend_from_slice(refiner);
     format!("{:016x}", crate::base::rng::fnv1a64(&all))
+}
+
+/// A coarse and refiner pair in the trained layout ([`layout`]): the
+/// embedded weights, or two safetensors files of `golden/train/train.py`
+/// (a training round's networks, before they are embedded).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum IterateWeights {
+    /// [`COARSE`] and [`REFINER`].
+    Embedded,
+    /// Weight files, read when the networks are built.
+    Files {
+        /// The coarse network's safetensors file.
+        coarse: std::path::PathBuf,
+        /// The refiner network's safetensors file.
+        refiner: std::path::PathBuf,
+    },
+}
+
+impl IterateWeights {
+    /// The weight bytes with their names (for errors).
+    fn bytes(&self) -> Result<[(std::borrow::Cow<'static, [u8]>, String); 2]> {
+        use std::borrow::Cow;
+        Ok(match self {
+            Self::Embedded => [
+                (
+                    Cow::Borrowed(COARSE),
+                    "embedded golden/train/weights/coarse.safetensors".to_string(),
+                ),
+                (
+                    Cow::Borrowed(REFINER),
+                    "embedded golden/train/weights/refiner.safetensors".to_string(),
+                ),
+            ],
+            Self::Files { coarse, refiner } => [
+                (
+                    Cow::Owned(crate::io::fs::read_file_bounded(coarse)?),
+                    coarse.display().to_string(),
+                ),
+                (
+                    Cow::Owned(crate::io::fs::read_file_bounded(refiner)?),
+                    refiner.display().to_string(),
+                ),
+            ],
+        })
+    }
+
+    /// The two networks, in the trained layout.
+    pub fn networks<T: Real>(&self) -> Result<(Net<T>, Net<T>)> {
+        let cfg = layout();
+        let [(c, cn), (r, rn)] = self.bytes()?;
+        let load = |bytes: &[u8], name: &str| -> Result<Net<T>> {
+            let sd = StateDict::from_bytes(bytes, name)?;
+            Ok(Arc::new(FocalPoseNet::from_state_dict(&cfg, &sd)?))
+        };
+        Ok((load(&c, &cn)?, load(&r, &rn)?))
+    }
+
+    /// [`weights_hash`] of these weights' bytes.
+    pub fn hash(&self) -> Result<String> {
+        let [(c, _), (r, _)] = self.bytes()?;
+        Ok(weights_hash_of(&c, &r))
+    }
 }

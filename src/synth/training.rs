@@ -83,7 +83,7 @@ pub struct RefinerNoise {
 }
 
 /// Where the refiner samples start (module doc).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, PartialEq, Eq)]
 pub enum RefinerInit {
     /// The ground truth with the scaled SPEC 8 refiner noise.
     Noise,
@@ -95,6 +95,8 @@ pub enum RefinerInit {
         /// Mirror the iterates of odd scenes through the ground truth along
         /// the focal/depth direction ([`mirror_focal_depth`]).
         mirror: bool,
+        /// Whose loop: the embedded networks or two weight files.
+        weights: crate::pipeline::trained::IterateWeights,
     },
 }
 
@@ -373,9 +375,13 @@ pub fn write_training_inputs(
         .first()
         .map(|(_, s)| s.image_hw)
         .ok_or_else(|| Error::invalid("training inputs", "no scenes"))?;
-    let trained = match refiner_init {
+    let trained = match &refiner_init {
         RefinerInit::Noise => None,
-        RefinerInit::TrainedIterates { first, mirror } => {
+        &RefinerInit::TrainedIterates {
+            first,
+            mirror,
+            ref weights,
+        } => {
             if first == 0 || first > config.n_refiner {
                 return Err(Error::invalid(
                     "first trained iterate",
@@ -385,7 +391,7 @@ pub fn write_training_inputs(
                     ),
                 ));
             }
-            let (coarse, refiner) = crate::pipeline::trained::networks::<f32>()?;
+            let (coarse, refiner) = weights.networks::<f32>()?;
             let mut pipe32 = Pipeline::with_points(
                 config.clone(),
                 renderer.clone(),
@@ -414,10 +420,16 @@ pub fn write_training_inputs(
     if noise.focal_depth_std > 0.0 {
         info["focal_depth_std"] = serde_json::json!(noise.focal_depth_std);
     }
-    if let RefinerInit::TrainedIterates { first, mirror } = refiner_init {
+    if let RefinerInit::TrainedIterates {
+        first,
+        mirror,
+        weights,
+    } = &refiner_init
+    {
+        let (first, mirror) = (*first, *mirror);
         // The weights the iterates come from, by content.
         info["refiner_init"] = serde_json::json!({
-            "trained_iterates": crate::pipeline::trained::weights_hash(),
+            "trained_iterates": weights.hash()?,
         });
         if first > 1 {
             info["refiner_init"]["first_iterate"] = serde_json::json!(first);

@@ -474,3 +474,108 @@ fn focal_depth_noise_scales_focal_and_depth_together() {
         &["focal/depth noise", "-0.1"],
     );
 }
+
+/// `--iterates-coarse C --iterates-refiner R`: the iterates of another
+/// pair's loop (a training round's weights, before they are embedded). The
+/// committed files give the embedded networks' shards byte for byte (the
+/// metadata names the weights by content); the two swapped give other
+/// refiner samples, a weights hash of their own and the same coarse
+/// tensors. One flag without the other, a missing file and a file that is
+/// not a network of the trained layout are refused, naming it.
+#[test]
+fn trained_iterates_from_weight_files() {
+    let w = "golden/train/weights";
+    let (coarse, refiner) = (
+        format!("{w}/coarse.safetensors"),
+        format!("{w}/refiner.safetensors"),
+    );
+    let (emb, files, swapped) = (tmp("w_emb"), tmp("w_files"), tmp("w_swapped"));
+    write_with(&emb, "2", &["--from-trained-iterates"]);
+    let flags = |c: &str, r: &str| {
+        [
+            "--from-trained-iterates".to_string(),
+            "--iterates-coarse".to_string(),
+            c.to_string(),
+            "--iterates-refiner".to_string(),
+            r.to_string(),
+        ]
+    };
+    let same = flags(&coarse, &refiner);
+    write_with(
+        &files,
+        "2",
+        &same.iter().map(|s| s.as_str()).collect::<Vec<_>>(),
+    );
+    let other = flags(&refiner, &coarse);
+    write_with(
+        &swapped,
+        "2",
+        &other.iter().map(|s| s.as_str()).collect::<Vec<_>>(),
+    );
+    let hash = |d: &Path| {
+        let d = Dump::read(&d.join("refiner_0000.safetensors")).unwrap();
+        serde_json::Value::Object(d.meta.clone())["refiner_init"]["trained_iterates"]
+            .as_str()
+            .unwrap()
+            .to_string()
+    };
+    assert_ne!(hash(&emb), hash(&swapped));
+    for n in ["coarse_0000", "coarse_0001", "refiner_0000", "refiner_0001"] {
+        let f = format!("{n}.safetensors");
+        let e = std::fs::read(emb.join(&f)).unwrap();
+        assert!(
+            e == std::fs::read(files.join(&f)).unwrap(),
+            "{n}: files vs embedded"
+        );
+        let (de, ds) = (
+            Dump::read(&emb.join(&f)).unwrap(),
+            Dump::read(&swapped.join(&f)).unwrap(),
+        );
+        let (ie, is) = (
+            &de.get("input").unwrap().data,
+            &ds.get("input").unwrap().data,
+        );
+        if n.starts_with("coarse") {
+            assert_eq!(ie, is, "{n}");
+            assert_eq!(f64s(&de, "TCO_in"), f64s(&ds, "TCO_in"), "{n}");
+        } else {
+            assert_ne!(f64s(&de, "TCO_in"), f64s(&ds, "TCO_in"), "{n}");
+        }
+    }
+    assert_refused(
+        &[
+            "--from-trained-iterates",
+            "--n",
+            "1",
+            "--iterates-coarse",
+            &coarse,
+        ],
+        &["--iterates-refiner"],
+    );
+    let missing = "golden/train/weights/missing.safetensors";
+    assert_refused(
+        &[
+            "--from-trained-iterates",
+            "--n",
+            "1",
+            "--iterates-coarse",
+            missing,
+            "--iterates-refiner",
+            &refiner,
+        ],
+        &["--iterates-coarse", "missing.safetensors"],
+    );
+    let not_a_net = "golden/meshes/toy_chair/chair.obj";
+    assert_refused(
+        &[
+            "--from-trained-iterates",
+            "--n",
+            "1",
+            "--iterates-coarse",
+            &coarse,
+            "--iterates-refiner",
+            not_a_net,
+        ],
+        &["chair.obj"],
+    );
+}
