@@ -542,40 +542,28 @@ fn trained_iterates_from_weight_files() {
             assert_ne!(f64s(&de, "TCO_in"), f64s(&ds, "TCO_in"), "{n}");
         }
     }
-    assert_refused(
-        &[
-            "--from-trained-iterates",
-            "--n",
-            "1",
-            "--iterates-coarse",
-            &coarse,
-        ],
-        &["--iterates-refiner"],
-    );
+    // (--iterates-coarse, --iterates-refiner or none, what the error names)
     let missing = "golden/train/weights/missing.safetensors";
-    assert_refused(
-        &[
-            "--from-trained-iterates",
-            "--n",
-            "1",
-            "--iterates-coarse",
-            missing,
-            "--iterates-refiner",
-            &refiner,
-        ],
-        &["--iterates-coarse", "missing.safetensors"],
-    );
     let not_a_net = "golden/meshes/toy_chair/chair.obj";
-    assert_refused(
-        &[
+    for (c, r, needles) in [
+        (coarse.as_str(), None, &["--iterates-refiner"][..]),
+        (
+            missing,
+            Some(refiner.as_str()),
+            &["--iterates-coarse", "missing.safetensors"][..],
+        ),
+        (coarse.as_str(), Some(not_a_net), &["chair.obj"][..]),
+    ] {
+        let mut args = vec![
             "--from-trained-iterates",
             "--n",
             "1",
             "--iterates-coarse",
-            &coarse,
-            "--iterates-refiner",
-            not_a_net,
-        ],
-        &["chair.obj"],
-    );
+            c,
+        ];
+        if let Some(r) = r {
+            args.extend(["--iterates-refiner", r]);
+        }
+        assert_refused(&args, needles);
+    }
 }
