@@ -116,18 +116,18 @@ impl IterateWeights {
 
     /// The two networks, in the trained layout.
     pub fn networks<T: Real>(&self) -> Result<(Net<T>, Net<T>)> {
+        self.networks_and_hash().map(|(c, r, _)| (c, r))
+    }
+
+    /// The two networks and [`weights_hash`] of the bytes they were built
+    /// from (each file read once).
+    pub fn networks_and_hash<T: Real>(&self) -> Result<(Net<T>, Net<T>, String)> {
         let cfg = layout();
         let [(c, cn), (r, rn)] = self.bytes()?;
         let load = |bytes: &[u8], name: &str| -> Result<Net<T>> {
             let sd = StateDict::from_bytes(bytes, name)?;
             Ok(Arc::new(FocalPoseNet::from_state_dict(&cfg, &sd)?))
         };
-        Ok((load(&c, &cn)?, load(&r, &rn)?))
-    }
-
-    /// [`weights_hash`] of these weights' bytes.
-    pub fn hash(&self) -> Result<String> {
-        let [(c, _), (r, _)] = self.bytes()?;
-        Ok(weights_hash_of(&c, &r))
+        Ok((load(&c, &cn)?, load(&r, &rn)?, weights_hash_of(&c, &r)))
     }
 }

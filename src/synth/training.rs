@@ -107,6 +107,8 @@ struct TrainedLoop {
     first: usize,
     mirror: bool,
     predictor: crate::pipeline::NetworkPredictor<f32>,
+    /// [`crate::pipeline::trained::weights_hash`] of the predictor's bytes.
+    weights_hash: String,
 }
 
 /// One sample: the network input and its geometry.
@@ -391,7 +393,7 @@ pub fn write_training_inputs(
                     ),
                 ));
             }
-            let (coarse, refiner) = weights.networks::<f32>()?;
+            let (coarse, refiner, hash) = weights.networks_and_hash::<f32>()?;
             let mut pipe32 = Pipeline::with_points(
                 config.clone(),
                 renderer.clone(),
@@ -404,6 +406,7 @@ pub fn write_training_inputs(
                 first,
                 mirror,
                 predictor: crate::pipeline::NetworkPredictor { coarse, refiner },
+                weights_hash: hash,
             })
         }
     };
@@ -420,16 +423,17 @@ pub fn write_training_inputs(
     if noise.focal_depth_std > 0.0 {
         info["focal_depth_std"] = serde_json::json!(noise.focal_depth_std);
     }
-    if let RefinerInit::TrainedIterates {
+    if let Some(TrainedLoop {
         first,
         mirror,
-        weights,
-    } = &refiner_init
+        weights_hash,
+        ..
+    }) = &trained
     {
         let (first, mirror) = (*first, *mirror);
         // The weights the iterates come from, by content.
         info["refiner_init"] = serde_json::json!({
-            "trained_iterates": weights.hash()?,
+            "trained_iterates": weights_hash,
         });
         if first > 1 {
             info["refiner_init"]["first_iterate"] = serde_json::json!(first);
