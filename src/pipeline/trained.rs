@@ -52,7 +52,9 @@ pub type Net<T> = Arc<FocalPoseNet<T>>;
 
 /// The trained coarse and refiner networks (the embedded weights).
 pub fn networks<T: Real>() -> Result<(Net<T>, Net<T>)> {
-    IterateWeights::Embedded.networks()
+    IterateWeights::Embedded
+        .networks_and_hash()
+        .map(|(c, r, _)| (c, r))
 }
 
 /// FNV-1a 64 of the embedded coarse then refiner weight bytes, in hex: names
@@ -114,13 +116,8 @@ impl IterateWeights {
         })
     }
 
-    /// The two networks, in the trained layout.
-    pub fn networks<T: Real>(&self) -> Result<(Net<T>, Net<T>)> {
-        self.networks_and_hash().map(|(c, r, _)| (c, r))
-    }
-
-    /// The two networks and [`weights_hash`] of the bytes they were built
-    /// from (each file read once).
+    /// The two networks, in the trained layout, and [`weights_hash`] of
+    /// the bytes they were built from (each file read once).
     pub fn networks_and_hash<T: Real>(&self) -> Result<(Net<T>, Net<T>, String)> {
         let cfg = layout();
         let [(c, cn), (r, rn)] = self.bytes()?;

@@ -491,27 +491,16 @@ fn trained_iterates_from_weight_files() {
     );
     let (emb, files, swapped) = (tmp("w_emb"), tmp("w_files"), tmp("w_swapped"));
     write_with(&emb, "2", &["--from-trained-iterates"]);
-    let flags = |c: &str, r: &str| {
-        [
-            "--from-trained-iterates".to_string(),
-            "--iterates-coarse".to_string(),
-            c.to_string(),
-            "--iterates-refiner".to_string(),
-            r.to_string(),
-        ]
-    };
-    let same = flags(&coarse, &refiner);
-    write_with(
-        &files,
-        "2",
-        &same.iter().map(|s| s.as_str()).collect::<Vec<_>>(),
-    );
-    let other = flags(&refiner, &coarse);
-    write_with(
-        &swapped,
-        "2",
-        &other.iter().map(|s| s.as_str()).collect::<Vec<_>>(),
-    );
+    for (out, c, r) in [(&files, &coarse, &refiner), (&swapped, &refiner, &coarse)] {
+        let flags = [
+            "--from-trained-iterates",
+            "--iterates-coarse",
+            c,
+            "--iterates-refiner",
+            r,
+        ];
+        write_with(out, "2", &flags);
+    }
     let hash = |d: &Path| {
         let d = Dump::read(&d.join("refiner_0000.safetensors")).unwrap();
         serde_json::Value::Object(d.meta.clone())["refiner_init"]["trained_iterates"]
